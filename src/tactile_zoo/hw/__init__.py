@@ -1,0 +1,1 @@
+"""Adapters for the study's hardware (DIGIT sensors, RealSense cameras, Franka FR3)."""

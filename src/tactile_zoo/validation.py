@@ -1,0 +1,145 @@
+"""Input checks for public entry points.
+
+Every check raises ``TypeError`` (wrong type or dtype) or ``ValueError`` (wrong shape or
+value) with a message that says what was expected and what arrived, so a bad input never
+surfaces as a shape error from deep inside torch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+
+def _fmt_shape(shape: Sequence[object]) -> str:
+    return "(" + ", ".join(str(s) for s in shape) + ")"
+
+
+def check_tensor(x: object, name: str) -> torch.Tensor:
+    """``x`` must be a ``torch.Tensor``."""
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
+    return x
+
+
+def check_float(x: torch.Tensor, name: str) -> None:
+    """``x`` must hold floating-point values (uint8 frames must be preprocessed first)."""
+    if not torch.is_floating_point(x):
+        hint = (
+            " (raw uint8 frames must go through tactile_zoo.transforms first)"
+            if x.dtype == torch.uint8
+            else ""
+        )
+        raise TypeError(f"{name}: expected a floating-point tensor, got dtype {x.dtype}{hint}")
+
+
+def check_finite(x: torch.Tensor, name: str) -> None:
+    """``x`` must contain no NaN or infinity."""
+    if not bool(torch.isfinite(x).all()):
+        bad = int((~torch.isfinite(x)).sum())
+        raise ValueError(f"{name}: expected finite values, got {bad} NaN/inf entries")
+
+
+def check_images(
+    x: object,
+    name: str,
+    *,
+    channels: int | None = None,
+    size: tuple[int, int] | None = None,
+    multiple_of: int | None = None,
+    batch: int | None = None,
+    finite: bool = True,
+) -> torch.Tensor:
+    """Validate an image batch ``(B, C, H, W)``.
+
+    Args:
+        x: The tensor to check.
+        name: Name used in error messages (e.g. ``"observation.tactile.left"``).
+        channels: Required ``C``, if any.
+        size: Required ``(H, W)``, if any.
+        multiple_of: ``H`` and ``W`` must be multiples of this (patch size), if given.
+        batch: Required ``B``, if any.
+        finite: Also reject NaN/inf values.
+    """
+    x = check_tensor(x, name)
+    if x.dim() != 4:
+        raise ValueError(
+            f"{name}: expected a 4-D image batch (B, C, H, W), got {x.dim()}-D shape "
+            f"{_fmt_shape(x.shape)}"
+        )
+    check_float(x, name)
+    b, c, h, w = x.shape
+    if channels is not None and c != channels:
+        raise ValueError(
+            f"{name}: expected {channels} channels, shape (B, {channels}, H, W), got "
+            f"{_fmt_shape(x.shape)}"
+        )
+    if size is not None and (h, w) != tuple(size):
+        raise ValueError(
+            f"{name}: expected spatial size (H, W) = {tuple(size)}, got ({h}, {w}) in shape "
+            f"{_fmt_shape(x.shape)}"
+        )
+    if multiple_of is not None and (h % multiple_of or w % multiple_of):
+        raise ValueError(
+            f"{name}: expected H and W to be multiples of {multiple_of}, got ({h}, {w})"
+        )
+    if batch is not None and b != batch:
+        raise ValueError(
+            f"{name}: expected batch size {batch}, got {b} in shape {_fmt_shape(x.shape)}"
+        )
+    if b == 0:
+        raise ValueError(f"{name}: expected a non-empty batch, got shape {_fmt_shape(x.shape)}")
+    if finite:
+        check_finite(x, name)
+    return x
+
+
+def check_tokens(
+    x: object,
+    name: str,
+    *,
+    dim: int | None = None,
+    batch: int | None = None,
+    finite: bool = True,
+) -> torch.Tensor:
+    """Validate a token batch ``(B, N, D)``."""
+    x = check_tensor(x, name)
+    if x.dim() != 3:
+        raise ValueError(
+            f"{name}: expected tokens of shape (B, N, D), got {x.dim()}-D shape {_fmt_shape(x.shape)}"
+        )
+    check_float(x, name)
+    if dim is not None and x.shape[-1] != dim:
+        raise ValueError(f"{name}: expected token dim D = {dim}, got shape {_fmt_shape(x.shape)}")
+    if batch is not None and x.shape[0] != batch:
+        raise ValueError(f"{name}: expected batch size {batch}, got shape {_fmt_shape(x.shape)}")
+    if finite:
+        check_finite(x, name)
+    return x
+
+
+def check_flags(x: object, name: str, *, batch: int) -> torch.Tensor:
+    """Validate a per-sample flag vector ``(B,)`` of bools (or 0/1 numbers), returned as bool."""
+    x = check_tensor(x, name)
+    if x.dim() == 2 and x.shape[1] == 1:
+        x = x[:, 0]
+    if x.dim() != 1 or x.shape[0] != batch:
+        raise ValueError(f"{name}: expected shape ({batch},), got {_fmt_shape(x.shape)}")
+    if x.dtype == torch.bool:
+        return x
+    if torch.is_floating_point(x):
+        check_finite(x, name)
+    return x != 0
+
+
+def check_vector_batch(x: object, name: str, *, dim: int, batch: int | None = None) -> torch.Tensor:
+    """Validate a batch of feature vectors ``(B, dim)`` such as proprioceptive state."""
+    x = check_tensor(x, name)
+    if x.dim() != 2 or x.shape[1] != dim:
+        raise ValueError(f"{name}: expected shape (B, {dim}), got {_fmt_shape(x.shape)}")
+    check_float(x, name)
+    if batch is not None and x.shape[0] != batch:
+        raise ValueError(f"{name}: expected batch size {batch}, got shape {_fmt_shape(x.shape)}")
+    check_finite(x, name)
+    return x

@@ -1,0 +1,182 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+import tactile_zoo as tz
+from tactile_zoo.encoders.resnet import RESNET18_WEIGHTS, ResNetEncoder
+from tactile_zoo.hub import CheckpointFormatError, CheckpointMismatchError, read_state_dict
+
+from .hf_cache import lay_hf_cache
+
+TINY = {"img_size": (64, 64)}
+
+
+def _upstream_resnet_state(encoder: ResNetEncoder) -> dict[str, torch.Tensor]:
+    """The encoder's weights in timm/torchvision layout (bare keys, with a classifier)."""
+    state = {k.removeprefix("backbone."): v.clone() for k, v in encoder.state_dict().items()}
+    state["fc.weight"] = torch.randn(1000, 512)
+    state["fc.bias"] = torch.randn(1000)
+    return state
+
+
+def _perturbed(module: nn.Module) -> nn.Module:
+    with torch.no_grad():
+        for p in module.parameters():
+            p.add_(torch.randn_like(p) * 0.1)
+    return module
+
+
+def test_encoder_round_trip_gives_identical_outputs(tmp_path: Path) -> None:
+    enc = _perturbed(tz.create_encoder("resnet18", **TINY)).eval()
+    enc.save_pretrained(tmp_path / "enc")
+    cfg = json.loads((tmp_path / "enc" / "config.json").read_text())
+    assert cfg["kind"] == "encoder" and cfg["name"] == "resnet18"
+    assert cfg["kwargs"] == {"img_size": [64, 64]}
+    x = torch.rand(2, 3, 64, 64)
+    for loaded in (
+        tz.from_pretrained(tmp_path / "enc"),
+        ResNetEncoder.from_pretrained(tmp_path / "enc"),
+        tz.from_pretrained(tmp_path / "enc" / "model.safetensors"),
+        tz.create_encoder("resnet18", checkpoint=tmp_path / "enc", **TINY),
+    ):
+        loaded.eval()
+        assert torch.equal(loaded(x), enc(x))
+
+
+def test_observation_encoder_round_trip(tmp_path: Path) -> None:
+    model = _perturbed(tz.build("resnet18", cameras=("wrist",), encoder_kwargs=TINY)).eval()
+    model.save_pretrained(tmp_path / "obs")
+    loaded = tz.ObservationEncoder.from_pretrained(tmp_path / "obs").eval()
+    obs = {
+        "observation.images.wrist": torch.rand(1, 3, 64, 64),
+        "observation.tactile.left": torch.rand(1, 3, 64, 64),
+        "observation.tactile.right": torch.rand(1, 3, 64, 64),
+    }
+    a, pa = model(obs)
+    b, pb = loaded(obs)
+    assert torch.equal(a, b) and torch.equal(pa, pb)
+    with pytest.raises(TypeError, match="not a ResNetEncoder"):
+        ResNetEncoder.from_pretrained(tmp_path / "obs")
+
+
+def _saved(tmp_path: Path, mutate) -> Path:
+    enc = tz.create_encoder("resnet18", **TINY)
+    folder = enc.save_pretrained(tmp_path / "enc")
+    state = load_file(str(folder / "model.safetensors"))
+    mutate(state)
+    save_file(state, str(folder / "model.safetensors"))
+    return folder
+
+
+def test_strict_loading_fails_on_missing_key(tmp_path: Path) -> None:
+    folder = _saved(tmp_path, lambda s: s.pop("backbone.conv1.weight"))
+    with pytest.raises(CheckpointMismatchError, match=r"1 missing key\(s\): backbone.conv1.weight"):
+        tz.from_pretrained(folder)
+
+
+def test_strict_loading_fails_on_unexpected_key(tmp_path: Path) -> None:
+    folder = _saved(tmp_path, lambda s: s.__setitem__("backbone.extra.weight", torch.zeros(3)))
+    with pytest.raises(
+        CheckpointMismatchError, match=r"unexpected key\(s\): backbone.extra.weight"
+    ):
+        tz.from_pretrained(folder)
+
+
+def test_strict_loading_fails_on_shape_mismatch(tmp_path: Path) -> None:
+    folder = _saved(
+        tmp_path, lambda s: s.__setitem__("backbone.conv1.weight", torch.zeros(64, 3, 3, 3))
+    )
+    with pytest.raises(
+        CheckpointMismatchError,
+        match=r"backbone.conv1.weight: checkpoint \(64, 3, 3, 3\) vs model \(64, 3, 7, 7\)",
+    ):
+        tz.from_pretrained(folder)
+
+
+def test_non_strict_loading_loads_the_rest(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    folder = _saved(tmp_path, lambda s: s.pop("backbone.conv1.weight"))
+    tz.from_pretrained(folder, strict=False)
+    assert "missing" in caplog.text
+
+
+def test_upstream_pth_and_lightning_layouts_load_through_key_mapping(tmp_path: Path) -> None:
+    source = _perturbed(tz.create_encoder("resnet18", **TINY)).eval()
+    state = _upstream_resnet_state(source)
+    torch.save(state, tmp_path / "plain.pth")
+    torch.save({"state_dict": state}, tmp_path / "wrapped.ckpt")
+    save_file(state, str(tmp_path / "bare.safetensors"))
+    x = torch.rand(1, 3, 64, 64)
+    for name in ("plain.pth", "wrapped.ckpt", "bare.safetensors"):
+        enc = tz.create_encoder("resnet18", checkpoint=tmp_path / name, **TINY).eval()
+        assert torch.equal(enc(x), source(x)), name
+
+
+class _NotATensor:
+    pass
+
+
+def test_pickles_with_python_objects_are_refused(tmp_path: Path) -> None:
+    torch.save(
+        {"state_dict": {"w": torch.zeros(1)}, "optimizer": _NotATensor()}, tmp_path / "bad.ckpt"
+    )
+    with pytest.raises(CheckpointFormatError, match="weights_only=True"):
+        read_state_dict(tmp_path / "bad.ckpt")
+
+
+def test_missing_files_are_reported(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError):
+        tz.create_encoder("resnet18", checkpoint=tmp_path / "nope.pth")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="config.json"):
+        tz.from_pretrained(tmp_path / "empty")
+
+
+def test_pretrained_resolves_pinned_revision_from_offline_cache(hf_offline_cache: Path) -> None:
+    source = _perturbed(tz.create_encoder("resnet18")).eval()
+    blob = hf_offline_cache / "upstream.safetensors"
+    save_file(_upstream_resnet_state(source), str(blob))
+    lay_hf_cache(
+        hf_offline_cache,
+        RESNET18_WEIGHTS.repo_id,
+        {"model.safetensors": blob},
+        revision=RESNET18_WEIGHTS.revision,
+    )
+    enc = tz.create_encoder("resnet18", pretrained=True, cache_dir=hf_offline_cache).eval()
+    x = torch.rand(1, 3, 64, 64)
+    assert torch.equal(enc(x), source(x))
+    obs_encoder = tz.build(None, vision_pretrained=True, cache_dir=str(hf_offline_cache))
+    assert torch.equal(
+        obs_encoder.camera_encoder.backbone.conv1.weight, source.backbone.conv1.weight
+    )
+
+
+def test_pretrained_without_cache_fails_clearly(hf_offline_cache: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="timm/resnet18.tv_in1k"):
+        tz.create_encoder("resnet18", pretrained=True, cache_dir=hf_offline_cache)
+
+
+def test_from_pretrained_hub_id_with_revision(tmp_path: Path, hf_offline_cache: Path) -> None:
+    enc = _perturbed(tz.create_encoder("resnet18", **TINY)).eval()
+    folder = enc.save_pretrained(tmp_path / "enc")
+    files = {
+        "config.json": folder / "config.json",
+        "model.safetensors": folder / "model.safetensors",
+    }
+    sha = "a" * 40
+    lay_hf_cache(hf_offline_cache, "lab/tactile-resnet", files, revision=sha)
+    x = torch.rand(1, 3, 64, 64)
+    for revision in (None, sha):
+        loaded = tz.from_pretrained(
+            "lab/tactile-resnet", revision=revision, cache_dir=hf_offline_cache
+        ).eval()
+        assert torch.equal(loaded(x), enc(x))
+    with pytest.raises(FileNotFoundError, match="revision " + "b" * 40):
+        tz.from_pretrained("lab/tactile-resnet", revision="b" * 40, cache_dir=hf_offline_cache)
