@@ -23,6 +23,8 @@ def test_input_spec_is_frozen_and_serialisable() -> None:
         ({"channels": 1, "size": (4, 4), "mean": (0.5,), "std": (0.0,)}, "positive"),
         ({"channels": 3, "size": (4, 4), "frame_stride": 0}, "frame_stride"),
         ({"channels": 3, "size": (4, 4), "color_order": "GRB"}, "color_order"),
+        ({"channels": 3, "size": (4, 4), "crop_aspect": 0.0}, "crop_aspect"),
+        ({"channels": 3, "size": (224, 224), "resize_shorter": 200}, "resize_shorter"),
     ],
 )
 def test_input_spec_rejects_inconsistent_values(kwargs: dict, message: str) -> None:

@@ -32,6 +32,11 @@ class InputSpec:
         frame_stride: For encoders that stack two frames along channels, the distance in frames
             between them (``[t, t - frame_stride]``); ``None`` for single-frame encoders.
         color_order: Channel order the model was trained on (``"RGB"`` or ``"BGR"``).
+        portrait: Rotate landscape frames (W > H) by 90 degrees to portrait first (Sparsh).
+        crop_aspect: Centre-crop to this ``H / W`` aspect ratio before resizing to ``size``
+            (Sparsh: 4/3), or ``None``.
+        resize_shorter: Resize so the shorter side has this many pixels, then centre-crop to
+            ``size`` (T3: 256 then 224), or ``None`` to resize straight to ``size``.
     """
 
     channels: int
@@ -42,6 +47,9 @@ class InputSpec:
     needs_background: bool = True
     frame_stride: int | None = None
     color_order: ColorOrder = "RGB"
+    portrait: bool = False
+    crop_aspect: float | None = None
+    resize_shorter: int | None = None
 
     def __post_init__(self) -> None:
         if self.channels <= 0:
@@ -67,6 +75,12 @@ class InputSpec:
         if self.color_order not in ("RGB", "BGR"):
             raise ValueError(
                 f"InputSpec.color_order must be 'RGB' or 'BGR', got {self.color_order!r}"
+            )
+        if self.crop_aspect is not None and self.crop_aspect <= 0:
+            raise ValueError(f"InputSpec.crop_aspect must be positive, got {self.crop_aspect}")
+        if self.resize_shorter is not None and self.resize_shorter < min(self.size):
+            raise ValueError(
+                f"InputSpec.resize_shorter ({self.resize_shorter}) must be >= the crop size {self.size}"
             )
 
     def to_dict(self) -> dict[str, object]:
