@@ -44,7 +44,9 @@ def measure(name: str, batch: int, repeats: int, bf16: bool) -> dict[str, object
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--batch", type=int, default=2, help="frames per call (2 = both DIGITs)")
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--bf16", action="store_true", help="bf16 autocast")
@@ -53,7 +55,8 @@ def main() -> None:
     args = parser.parse_args()
     names = tz.list_encoders(args.pattern)
     results = [
-        measure(n, args.batch, args.repeats, args.bf16) for n in tqdm(names, disable=not sys.stderr.isatty())
+        measure(n, args.batch, args.repeats, args.bf16)
+        for n in tqdm(names, disable=not sys.stderr.isatty())
     ]
     text = json.dumps(results, indent=2)
     sys.stdout.write(text + "\n")
