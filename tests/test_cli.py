@@ -29,6 +29,9 @@ def test_unknown_name_is_an_error_with_suggestions(capsys: pytest.CaptureFixture
 
 @pytest.mark.slow
 def test_demo_prints_the_table(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["demo"]) == 0
+    # The full demo (all full-size encoders, a minute of ACT training) is `make demo`; here the
+    # same code path runs on the cheapest encoder and a short ACT run.
+    assert main(["demo", "--encoders", "res*", "--fusions", "concat", "--act-steps", "20"]) == 0
     out = capsys.readouterr().out
     assert "ms/step" in out and "resnet18" in out and "concat" in out
+    assert "closed loop with temporal ensembling" in out

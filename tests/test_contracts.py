@@ -11,7 +11,7 @@ from functools import cache
 
 import pytest
 import torch
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import tactile_zoo as tz
@@ -20,11 +20,38 @@ import tactile_zoo as tz
 # encoder only accepts its configured input size)
 ENCODER_CASES: dict[str, tuple[dict, int | None]] = {
     "resnet18": ({"img_size": (64, 64)}, 32),
+    # Sparsh: fixed sine PE built per grid, so any multiple of 16 works; T3: fixed 224 input.
+    "sparsh": ({"img_size": (32, 32), "embed_dim": 32, "depth": 1, "num_heads": 2}, 16),
+    "sparsh_base": ({"img_size": (32, 32), "embed_dim": 32, "depth": 1, "num_heads": 2}, 16),
+    "sparsh_small": ({"img_size": (32, 32), "embed_dim": 32, "depth": 1, "num_heads": 2}, 16),
+    "t3": ({"embed_dim": 32, "num_heads": 2, "encoder_depth": 1, "trunk_depth": 1}, None),
+    "t3_medium": ({"embed_dim": 32, "num_heads": 2, "encoder_depth": 1, "trunk_depth": 1}, None),
+    # UniT: pixels per token = 2 ** (len(ch_mult) - 1); attention at nominal resolution 16.
+    # ch_mult starts at 2 so that GroupNorm(32) has two channels per group on a 1x1 latent.
+    "unit": (
+        {
+            "ch": 32,
+            "ch_mult": (2, 4),
+            "num_res_blocks": 1,
+            "attn_resolutions": (16,),
+            "resolution": 16,
+            "z_channels": 4,
+            "embed_dim": 4,
+            "n_embed": 16,
+            "img_size": (16, 16),
+        },
+        2,
+    ),
+    "sarl": ({"img_size": (64, 64)}, 32),
 }
 
 # name -> extra constructor arguments for a tiny instance
 FUSION_CASES: dict[str, dict] = {
     "concat": {},
+    "film": {"hidden_dim": 8},
+    "gca": {"num_heads": 2},
+    "clip_r": {},
+    "clip_t": {},
 }
 
 
@@ -93,6 +120,7 @@ def test_fusion_output_shapes(
 
 @pytest.mark.parametrize("encoder_name", sorted(ENCODER_CASES))
 @pytest.mark.parametrize("fusion_name", sorted(FUSION_CASES))
+@settings(max_examples=4)  # encoders x fusions pairs: keep the suite within its time budget
 @given(batch=st.integers(1, 2), grid=st.tuples(st.integers(1, 3), st.integers(1, 3)))
 def test_build_shapes(
     encoder_name: str, fusion_name: str, batch: int, grid: tuple[int, int]

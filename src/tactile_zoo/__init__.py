@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import logging
 
-from . import encoders, fusion  # noqa: F401  (registers the components)
+# pretrain is a callable package: tactile_zoo.pretrain(encoder_name, dataset, out_dir, ...).
+from . import act, encoders, fusion, pretrain  # noqa: F401  (registers the components, act_policy factory)
 from .hub import CheckpointFormatError, CheckpointMismatchError, WeightSource, from_pretrained
 from .observation import ObservationEncoder, build
 from .protocols import Fusion, InputSpec, TactileEncoder, check_encoder, check_fusion
@@ -45,6 +46,7 @@ __all__ = [
     "from_pretrained",
     "list_encoders",
     "list_fusions",
+    "pretrain",
     "register_encoder",
     "register_fusion",
 ]

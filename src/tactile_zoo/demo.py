@@ -68,8 +68,15 @@ def format_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join([line(header), line(["-" * w for w in widths]), *(line(r) for r in rows)])
 
 
-def encoder_fusion_table(write: Callable[[str], None]) -> None:
-    """Build every encoder x fusion pair and write a table of shapes, sizes and latency."""
+def encoder_fusion_table(
+    write: Callable[[str], None], *, encoders: str = "*", fusions: str = "*"
+) -> None:
+    """Build every encoder x fusion pair and write a table of shapes, sizes and latency.
+
+    ``encoders`` and ``fusions`` are fnmatch patterns over registry names. Aliases (a name
+    that builds the same class with the same config as an earlier one, e.g. ``sparsh`` and
+    ``sparsh_base``) are listed once, not measured twice.
+    """
     frame = load_digit_frame()
     gen = torch.Generator().manual_seed(0)
     cameras = {CAMERA_PREFIX + c: torch.rand(1, 3, *CAMERA_HW, generator=gen) for c in CAMERAS}
@@ -84,16 +91,23 @@ def encoder_fusion_table(write: Callable[[str], None]) -> None:
         "ms/step",
     ]
     rows = []
+    seen: dict[tuple[type, str], str] = {}
     torch.manual_seed(0)
-    for enc_name in list_encoders():
+    for enc_name in list_encoders(encoders):
         encoder = create_encoder(enc_name)
-        tactile = for_encoder(encoder, color_order="BGR")(frame)
+        identity = (type(encoder), repr(getattr(encoder, "config", enc_name)))
+        if identity in seen:
+            write(f"({enc_name} is an alias of {seen[identity]})\n")
+            continue
+        seen[identity] = enc_name
+        # The bundled frame is a blank (no-contact) background, so it doubles as the background.
+        tactile = for_encoder(encoder, color_order="BGR")(frame, background=frame)
         obs = dict(cameras)
         obs.update({TACTILE_PREFIX + s: tactile for s in SENSORS})
         obs["observation.gripper_closed"] = torch.ones(1, dtype=torch.bool)
         with torch.inference_mode():
             tactile_tokens = tuple(encoder(tactile).shape)
-        for fusion_name in list_fusions():
+        for fusion_name in list_fusions(fusions):
             fusion = create_fusion(
                 fusion_name,
                 dim=512,
@@ -130,6 +144,94 @@ def encoder_fusion_table(write: Callable[[str], None]) -> None:
     write(format_table(header, rows) + "\n")
 
 
-def run(write: Callable[[str], None]) -> None:
-    """Run every section of the demo."""
-    encoder_fusion_table(write)
+def act_demo(write: Callable[[str], None], *, steps: int = 150, num_episodes: int = 6) -> None:
+    """Train a tiny visuo-tactile ACT on synthetic grasps, then run it closed-loop.
+
+    Writes ``num_episodes`` synthetic episodes (the bundled DIGIT frame with contact blobs that
+    grow with a scripted gripper force, see :mod:`tactile_zoo.data.synthetic`) to a temporary
+    folder, trains a tiny ACT (ResNet-18 cameras and touch, concat fusion, D = 64, chunk 20) on
+    all but one of them for ``steps`` steps (about a minute on two CPU cores), reloads it from
+    its saved folder and drives the scene of an unseen episode with temporal ensembling.
+    """
+    import tempfile
+
+    from .act import ACTPolicy, TrainConfig, train
+    from .data.synthetic import grasp_script, make_synthetic_episodes, replay_closed_loop
+
+    num_blank = 10
+    scene = {
+        "length": 60,
+        "camera_hw": (48, 64),
+        "tactile_hw": (80, 60),
+        "num_blank_frames": num_blank,
+        "cameras": CAMERAS,
+        "tactile_sensors": SENSORS,
+    }
+    policy_config = {
+        "chunk_size": 20,
+        "dim_model": 64,
+        "n_heads": 4,
+        "dim_feedforward": 128,
+        "n_encoder_layers": 2,
+        "n_vae_encoder_layers": 1,
+        "latent_dim": 8,
+        "temporal_ensemble_coeff": 0.01,
+        # A minute of training needs a larger step than the study's 1e-5.
+        "lr": 3e-4,
+        "backbone_lr": 1e-4,
+    }
+    with tempfile.TemporaryDirectory(prefix="tactile_zoo_act_demo_") as tmp:
+        root = Path(tmp)
+        make_synthetic_episodes(root / "episodes", num_episodes, **scene)
+        config = TrainConfig(
+            dataset=str(root / "episodes"),
+            output_dir=str(root / "run"),
+            encoder="resnet18",
+            fusion="concat",
+            encoder_kwargs={"img_size": [64, 48]},
+            vision_pretrained=False,
+            policy=policy_config,
+            steps=steps,
+            batch_size=8,
+            val_episodes=1,
+            val_every=max(1, steps // 3),
+            val_samples=32,
+            log_every=max(1, steps // 10),
+            checkpoint_every=0,
+            num_background_frames=num_blank,
+        )
+        start = time.perf_counter()
+        result = train(config)
+        train_s = time.perf_counter() - start
+        policy = ACTPolicy.from_pretrained(result.policy_dir)
+        rollout = replay_closed_loop(
+            policy, grasp_script(seed=10_000, **scene), num_background_frames=num_blank
+        )
+    losses = result.losses
+    marks = sorted({0, len(losses) // 4, len(losses) // 2, 3 * len(losses) // 4, len(losses) - 1})
+    step_ms = sorted(rollout.step_ms)
+    write(
+        f"\nACT on {num_episodes} synthetic grasp episodes of {scene['length']} steps (cameras "
+        f"{CAMERAS} {scene['camera_hw'][0]}x{scene['camera_hw'][1]}, DIGIT-based sensors {SENSORS} "
+        f"{scene['tactile_hw'][0]}x{scene['tactile_hw'][1]}; resnet18 touch + concat; ACT D=64, "
+        f"chunk 20; {count_parameters(policy) / 1e6:.1f}M parameters):\n"
+        f"  trained {steps} steps (batch 8) in {train_s:.0f} s on {torch.get_num_threads()} CPU "
+        "threads; loss "
+        + ", ".join(f"{losses[i]:.3f} (step {i + 1})" for i in marks)
+        + "\n  validation L1 on the held-out episode: "
+        + ", ".join(f"{v:.3f} (step {k})" for k, v in sorted(result.val_losses.items()))
+        + f"\n  closed loop with temporal ensembling (coeff 0.01) in an unseen episode: mean joint "
+        f"error {rollout.joint_error:.3f} rad (standing still: {rollout.hold_error:.3f}), gripper "
+        f"command right on {100 * rollout.gripper_agreement:.0f}% of steps; select_action with "
+        f"tactile preprocessing {statistics.median(step_ms):.1f} ms median, "
+        f"{step_ms[int(0.9 * (len(step_ms) - 1))]:.1f} ms p90 per step\n"
+    )
+
+
+def run(
+    write: Callable[[str], None], *, encoders: str = "*", fusions: str = "*", act_steps: int = 150
+) -> None:
+    """Run every section of the demo (``act_steps=0`` skips the ACT section)."""
+    encoder_fusion_table(write, encoders=encoders, fusions=fusions)
+    if act_steps > 0:
+        act_demo(write, steps=act_steps)

@@ -97,8 +97,16 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
 
     @property
     def tactile_frozen(self) -> bool:
-        """Whether the tactile encoder is kept frozen (no gradients, eval mode) in the policy."""
-        return self.tactile_encoder is not None and bool(self.tactile_encoder.frozen_in_policy)
+        """Whether the tactile encoder is kept frozen (no gradients, eval mode) in the policy.
+
+        True when the encoder says so (``frozen_in_policy``) or the fusion requires it
+        (``freezes_tactile_encoder``: the CLIP fusions, whose projection was fitted to it).
+        """
+        if self.tactile_encoder is None:
+            return False
+        return bool(self.tactile_encoder.frozen_in_policy) or bool(
+            getattr(self.fusion, "freezes_tactile_encoder", False)
+        )
 
     @property
     def uses_gripper_state(self) -> bool:

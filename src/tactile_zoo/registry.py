@@ -44,6 +44,8 @@ class Entry:
         weights: Default released weights for ``pretrained=True``, or ``None``.
         licence: Licence of the released weights (or of the architecture when none exist).
         summary: One line shown by ``tactile-zoo list``.
+        no_weights_hint: For components without hub weights, what ``pretrained=True`` should tell
+            the user instead (e.g. where the upstream checkpoint lives and how to pass it).
     """
 
     name: str
@@ -51,6 +53,7 @@ class Entry:
     weights: WeightSource | None
     licence: str
     summary: str
+    no_weights_hint: str | None = None
 
 
 class Registry:
@@ -67,6 +70,7 @@ class Registry:
         weights: WeightSource | None = None,
         licence: str | None = None,
         summary: str | None = None,
+        no_weights_hint: str | None = None,
     ) -> Callable[[BuilderT], BuilderT]:
         """Decorator registering a builder under ``name``; a name can be registered once."""
 
@@ -83,6 +87,7 @@ class Registry:
                 weights=weights,
                 licence=licence or (weights.licence if weights else "unknown"),
                 summary=summary or (doc[0] if doc else ""),
+                no_weights_hint=no_weights_hint,
             )
             return builder
 
@@ -190,8 +195,8 @@ def _load_weights(
     if pretrained:
         if entry.weights is None:
             raise ValueError(
-                f"{entry.name} has no released weights; train or pretrain it and pass "
-                "checkpoint=<folder>"
+                f"{entry.name} has no released weights on the hub: "
+                + (entry.no_weights_hint or "train or pretrain it and pass checkpoint=<folder>")
             )
         checkpoint = resolve_weight_source(entry.weights, cache_dir=cache_dir)
         logger.info(

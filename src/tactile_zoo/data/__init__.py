@@ -1,5 +1,31 @@
 """Demonstration data: the in-memory episode, its on-disk format, readers and samplers."""
 
+from .dataset import EpisodeDataset
 from .episode import Episode
+from .hdf5 import (
+    EpisodeInfo,
+    EpisodeWriter,
+    episode_path,
+    list_episodes,
+    read_episode,
+    read_episode_info,
+    write_episode,
+)
+from .samplers import GripperGatedSampler
+from .synthetic import SyntheticScene, make_synthetic_episodes, synthetic_episode
 
-__all__ = ["Episode"]
+__all__ = [
+    "Episode",
+    "EpisodeDataset",
+    "EpisodeInfo",
+    "EpisodeWriter",
+    "GripperGatedSampler",
+    "SyntheticScene",
+    "episode_path",
+    "list_episodes",
+    "make_synthetic_episodes",
+    "read_episode",
+    "read_episode_info",
+    "synthetic_episode",
+    "write_episode",
+]

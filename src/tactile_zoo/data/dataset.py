@@ -1,0 +1,323 @@
+"""Training windows over episode files, with each tactile stream already model-ready.
+
+:class:`EpisodeDataset` serves, for every step ``t`` of every episode, the observation at ``t``
+and the action chunk ``t .. t + chunk_size - 1`` under LeRobot's key names. Tactile frames go
+through the encoder's own pipeline (:func:`tactile_zoo.transforms.for_encoder`): the background
+is the mean of the episode's first ``num_background_frames`` (blank) frames, estimated once per
+episode and sensor; encoders that stack frames (Sparsh) get ``[t, max(t - frame_stride, 0)]``.
+
+On the robot, the same pipeline object runs live::
+
+    pipeline = dataset.pipeline            # or transforms.for_encoder(encoder, ...)
+    stream = pipeline.stream()             # one per sensor, reset at each rollout
+    for frame in blank_frames: stream.add_blank(frame)
+    obs["observation.tactile.left"] = stream(frame)   # (1, C, H', W')
+
+so training and deployment see identical inputs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from ..observation import CAMERA_PREFIX, STATE_KEY, TACTILE_PREFIX
+from ..observation import GRIPPER_KEY as GRIPPER_CLOSED_KEY
+from ..protocols import InputSpec, TactileEncoder
+from .hdf5 import (
+    ACTION_KEY,
+    GRIPPER_KEY,
+    IMAGES_GROUP,
+    QPOS_KEY,
+    TACTILE_GROUP,
+    EpisodeInfo,
+    list_episodes,
+    read_episode_info,
+)
+
+logger = logging.getLogger(__name__)
+
+Stats = dict[str, dict[str, torch.Tensor]]
+
+
+def _resolve_paths(root_or_paths: str | Path | Sequence[str | Path]) -> list[Path]:
+    if isinstance(root_or_paths, str | Path):
+        root = Path(root_or_paths)
+        paths = list_episodes(root) if root.is_dir() else [root]
+    else:
+        paths = [Path(p) for p in root_or_paths]
+    if not paths:
+        raise ValueError(f"no episode files (*.hdf5) in {root_or_paths}")
+    return paths
+
+
+class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
+    """Windows ``(observation at t, actions t .. t+k-1, action_is_pad)`` over episode files.
+
+    Item ``i`` is step ``t`` of episode ``e`` (episodes in the given order, steps in time order);
+    ``dataset[(e, t)]`` addresses it directly, which is what
+    :class:`~tactile_zoo.data.GripperGatedSampler` yields. An item holds:
+
+    - ``observation.images.<camera>``: ``(3, H, W)`` float32 RGB in ``[0, 1]``;
+    - ``observation.tactile.<sensor>``: ``(C, H', W')`` float32, the encoder's model input
+      (only with an ``encoder``);
+    - ``observation.state``: ``(state_dim,)`` float32;
+    - ``observation.gripper_closed``: ``()`` bool;
+    - ``action``: ``(chunk_size, action_dim)`` float32; steps past the episode end repeat the
+      last action (as LeRobot's clamped indices do) and are flagged in
+    - ``action_is_pad``: ``(chunk_size,)`` bool;
+    - ``episode_index``, ``frame_index``: ``()`` int64.
+
+    Frames are read lazily: each process opens its own file handles on first use (safe with
+    ``DataLoader(num_workers > 0)``), and an item reads only the frames it needs. State, action
+    and gripper arrays (a few kB per episode) are loaded up front for :meth:`stats`.
+
+    Args:
+        root_or_paths: A folder of ``*.hdf5`` episodes, one file, or a list of files.
+        encoder: The tactile encoder (or its :class:`InputSpec`) whose preprocessing the tactile
+            streams get; ``None`` serves a vision-only dataset without tactile keys.
+        chunk_size: Actions per window ``k``.
+        cameras: Cameras to serve (default: all of the first episode's).
+        tactile_sensors: Tactile sensors to serve (default: all of the first episode's).
+        num_background_frames: Blank frames at each episode start averaged into the background
+            (the study: 50); fewer are used if an episode is shorter.
+    """
+
+    def __init__(
+        self,
+        root_or_paths: str | Path | Sequence[str | Path],
+        *,
+        encoder: TactileEncoder | InputSpec | None = None,
+        chunk_size: int,
+        cameras: Sequence[str] | None = None,
+        tactile_sensors: Sequence[str] | None = None,
+        num_background_frames: int = 50,
+    ) -> None:
+        if not isinstance(chunk_size, int) or isinstance(chunk_size, bool) or chunk_size <= 0:
+            raise ValueError(f"chunk_size must be a positive int, got {chunk_size!r}")
+        if num_background_frames <= 0:
+            raise ValueError(f"num_background_frames must be positive, got {num_background_frames}")
+        self.paths = _resolve_paths(root_or_paths)
+        self.infos: list[EpisodeInfo] = [read_episode_info(p) for p in self.paths]
+        self.chunk_size = chunk_size
+        self.num_background_frames = num_background_frames
+        first = self.infos[0]
+        self.cameras = tuple(cameras) if cameras is not None else tuple(first.cameras)
+        if not self.cameras:
+            raise ValueError(f"{first.path} has no camera streams; ACT needs at least one camera")
+        self.spec: InputSpec | None = None
+        self.tactile_sensors: tuple[str, ...] = ()
+        if encoder is not None:
+            self.spec = (
+                encoder if isinstance(encoder, InputSpec) else getattr(encoder, "input_spec", None)
+            )
+            if not isinstance(self.spec, InputSpec):
+                raise TypeError(
+                    f"encoder: expected a TactileEncoder or InputSpec, got {type(encoder).__name__}"
+                )
+            self.tactile_sensors = (
+                tuple(tactile_sensors) if tactile_sensors is not None else tuple(first.tactile)
+            )
+            if not self.tactile_sensors:
+                raise ValueError(f"{first.path} has no tactile streams for encoder {encoder!r}")
+        self._check_consistent()
+        self.pipeline = None
+        if self.spec is not None:
+            from ..transforms import for_encoder
+
+            self.pipeline = for_encoder(
+                self.spec,
+                color_order=first.tactile_color_order,
+                num_background_frames=num_background_frames,
+            )
+        self.state_dim = first.state_dim
+        self.action_dim = first.action_dim
+        self.fps = first.fps
+        self._qpos: list[np.ndarray] = []
+        self._action: list[np.ndarray] = []
+        self._gripper: list[np.ndarray] = []
+        for path in self.paths:
+            with h5py.File(path, "r") as f:
+                self._qpos.append(f[QPOS_KEY][()].astype(np.float32, copy=False))
+                self._action.append(f[ACTION_KEY][()].astype(np.float32, copy=False))
+                self._gripper.append(f[GRIPPER_KEY][()].astype(bool, copy=False))
+        self.episode_lengths = np.array([i.num_frames for i in self.infos], dtype=np.int64)
+        self._starts = np.concatenate([[0], np.cumsum(self.episode_lengths)])
+        self._files: dict[int, h5py.File] = {}
+        self._pid = os.getpid()
+        self._backgrounds: dict[tuple[int, str], torch.Tensor] = {}
+
+    # ------------------------------------------------------------------ metadata
+
+    def _check_consistent(self) -> None:
+        first = self.infos[0]
+        for info in self.infos:
+            missing = [c for c in self.cameras if c not in info.cameras] + [
+                s for s in self.tactile_sensors if s not in info.tactile
+            ]
+            if missing:
+                raise ValueError(
+                    f"{info.path} lacks streams {missing} (has cameras {list(info.cameras)}, "
+                    f"tactile {list(info.tactile)})"
+                )
+            for kind, names, streams, ref in (
+                ("camera", self.cameras, info.cameras, first.cameras),
+                ("tactile sensor", self.tactile_sensors, info.tactile, first.tactile),
+            ):
+                for n in names:
+                    if streams[n] != ref.get(n, streams[n]):
+                        raise ValueError(
+                            f"{info.path}: {kind} {n!r} frames are {streams[n]}, {first.path} has "
+                            f"{ref[n]}; a dataset needs one frame size per stream"
+                        )
+            if (info.state_dim, info.action_dim) != (first.state_dim, first.action_dim):
+                raise ValueError(
+                    f"{info.path}: state/action dims ({info.state_dim}, {info.action_dim}) differ "
+                    f"from {first.path} ({first.state_dim}, {first.action_dim})"
+                )
+            if self.tactile_sensors and info.tactile_color_order != first.tactile_color_order:
+                raise ValueError(
+                    f"{info.path}: tactile colour order {info.tactile_color_order} differs from "
+                    f"{first.path} ({first.tactile_color_order})"
+                )
+            if info.fps != first.fps:
+                raise ValueError(
+                    f"{info.path}: fps {info.fps} differs from {first.path} ({first.fps})"
+                )
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.paths)
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """``(episode_index, frame_index)`` of flat item ``index``."""
+        n = len(self)
+        if not -n <= index < n:
+            raise IndexError(f"index {index} out of range for a dataset of {n} steps")
+        index %= n
+        ep = int(np.searchsorted(self._starts, index, side="right") - 1)
+        return ep, int(index - self._starts[ep])
+
+    def gripper_masks(self) -> list[np.ndarray]:
+        """Per episode, the ``(T_i,)`` bool gripper-closed flags (for ``GripperGatedSampler``)."""
+        return [g.copy() for g in self._gripper]
+
+    def stats(self) -> Stats:
+        """Per-dimension mean and (population) std of state and action over all steps.
+
+        Returns ``{"observation.state": {"mean": (S,), "std": (S,)}, "action": {"mean": (A,),
+        "std": (A,)}}`` as float32 tensors, the format ``ACTPolicy.set_normalization`` takes.
+        """
+        out: Stats = {}
+        for key, arrays in ((STATE_KEY, self._qpos), ("action", self._action)):
+            data = np.concatenate(arrays).astype(np.float64)
+            out[key] = {
+                "mean": torch.from_numpy(data.mean(0).astype(np.float32)),
+                "std": torch.from_numpy(data.std(0).astype(np.float32)),
+            }
+        return out
+
+    # ------------------------------------------------------------------ lazy file access
+
+    def _file(self, ep: int) -> h5py.File:
+        if self._pid != os.getpid():
+            # A forked DataLoader worker must not share the parent's HDF5 handles.
+            self._files = {}
+            self._pid = os.getpid()
+        f = self._files.get(ep)
+        if f is None:
+            f = self._files[ep] = h5py.File(self.paths[ep], "r")
+        return f
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_files"] = {}
+        return state
+
+    def close(self) -> None:
+        """Close the file handles this process opened."""
+        if self._pid == os.getpid():
+            for f in self._files.values():
+                f.close()
+        self._files = {}
+
+    def __del__(self) -> None:
+        # At interpreter shutdown h5py may already be gone.
+        with contextlib.suppress(Exception):
+            self.close()
+
+    def background(self, episode_index: int, sensor: str) -> torch.Tensor | None:
+        """The ``(H, W, 3)`` float32 background of ``sensor`` in an episode (``None`` if unused).
+
+        The mean of the episode's first ``num_background_frames`` frames, computed once per
+        process and cached (``H * W * 12`` bytes per episode and sensor).
+        """
+        assert self.pipeline is not None and self.spec is not None
+        if not self.spec.needs_background:
+            return None
+        key = (episode_index, sensor)
+        bg = self._backgrounds.get(key)
+        if bg is None:
+            n = min(self.num_background_frames, int(self.episode_lengths[episode_index]))
+            if self._gripper[episode_index][:n].any():
+                logger.warning(
+                    "%s: the gripper is closed within the first %d frames used as the tactile "
+                    "background; record blank frames at the episode start",
+                    self.paths[episode_index],
+                    n,
+                )
+            frames = self._file(episode_index)[TACTILE_GROUP][sensor][:n]
+            bg = torch.as_tensor(self.pipeline.estimate_background(frames))
+            self._backgrounds[key] = bg
+        return bg
+
+    # ------------------------------------------------------------------ items
+
+    def __getitem__(self, index: int | tuple[int, int]) -> dict[str, torch.Tensor]:
+        if isinstance(index, tuple):
+            ep, t = (int(v) for v in index)
+            if not 0 <= ep < self.num_episodes or not 0 <= t < self.episode_lengths[ep]:
+                raise IndexError(
+                    f"(episode, frame) = {index} out of range: {self.num_episodes} episodes, "
+                    f"episode lengths {self.episode_lengths.tolist()}"
+                )
+        else:
+            ep, t = self.locate(int(index))
+        f = self._file(ep)
+        k, length = self.chunk_size, int(self.episode_lengths[ep])
+        stop = min(t + k, length)
+        action = np.empty((k, self.action_dim), dtype=np.float32)
+        action[: stop - t] = self._action[ep][t:stop]
+        action[stop - t :] = self._action[ep][length - 1]
+        is_pad = np.zeros(k, dtype=bool)
+        is_pad[stop - t :] = True
+        item: dict[str, torch.Tensor] = {}
+        for cam in self.cameras:
+            frame = torch.from_numpy(f[IMAGES_GROUP][cam][t])
+            item[CAMERA_PREFIX + cam] = frame.permute(2, 0, 1).float().div_(255.0)
+        if self.pipeline is not None:
+            with torch.no_grad():
+                for s in self.tactile_sensors:
+                    x = self.pipeline.process_at(
+                        f[TACTILE_GROUP][s], [t], background=self.background(ep, s)
+                    )
+                    item[TACTILE_PREFIX + s] = x[0]
+        item[STATE_KEY] = torch.from_numpy(self._qpos[ep][t].copy())
+        item[GRIPPER_CLOSED_KEY] = torch.tensor(bool(self._gripper[ep][t]))
+        item["action"] = torch.from_numpy(action)
+        item["action_is_pad"] = torch.from_numpy(is_pad)
+        item["episode_index"] = torch.tensor(ep, dtype=torch.int64)
+        item["frame_index"] = torch.tensor(t, dtype=torch.int64)
+        return item

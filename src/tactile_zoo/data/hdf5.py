@@ -1,0 +1,534 @@
+"""On-disk episode format: one HDF5 file per demonstration (ACT's layout, extended).
+
+Layout of ``episode_000000.hdf5`` (``T`` control steps)::
+
+    /observations/images/<camera>     (T, H, W, 3) uint8 RGB        chunks (1, H, W, 3)
+    /observations/tactile/<sensor>    (T, H, W, 3) uint8 raw frames  chunks (1, H, W, 3)
+    /observations/qpos                (T, state_dim) float32
+    /observations/gripper_closed      (T,) bool
+    /action                           (T, action_dim) float32
+
+Root attributes: ``format_version`` (int, :data:`FORMAT_VERSION`), ``fps`` (Hz), ``task``,
+``num_frames``, ``cameras`` and ``tactile_sensors`` (JSON lists, the stream order),
+``sensor_serials`` (JSON object sensor -> serial), ``tactile_color_order`` (``"BGR"`` for
+digit-interface frames), ``sim`` (``False``; ACT's readers expect it). Every tactile dataset also
+carries its own ``serial`` and ``color_order`` attributes, every camera dataset
+``color_order = "RGB"``.
+
+Image streams are chunked one frame per chunk, so a dataset reader that needs frame ``t``
+decompresses exactly that frame; all datasets are compressed (gzip level 1 by default: lossless,
+within about 1.5% of level 4's size on real DIGIT frames and faster to write, which matters for
+a recorder writing four frames per 33 ms control step; ``"lzf"`` writes faster still but saves
+little on sensor-noisy frames). ``docs/data.md`` lists measured bytes per frame.
+
+A file is written under ``<name>.partial`` and renamed when complete, so a file with the
+``.hdf5`` suffix is always a finished episode.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import h5py
+import numpy as np
+
+from ..protocols import ColorOrder
+from .episode import Episode
+
+logger = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+SUFFIX = ".hdf5"
+PARTIAL_SUFFIX = ".partial"
+
+IMAGES_GROUP = "observations/images"
+TACTILE_GROUP = "observations/tactile"
+QPOS_KEY = "observations/qpos"
+GRIPPER_KEY = "observations/gripper_closed"
+ACTION_KEY = "action"
+
+# Rows per chunk of the small per-step arrays: large enough that a whole episode's state is a few
+# chunks (cheap to read for dataset statistics), small enough to grow step by step.
+_VECTOR_CHUNK_ROWS = 256
+
+Compression = Literal["gzip", "lzf"] | None
+
+
+def _check_compression(compression: Compression, compression_opts: int | None) -> int | None:
+    if compression not in ("gzip", "lzf", None):
+        raise ValueError(f"compression must be 'gzip', 'lzf' or None, got {compression!r}")
+    if compression != "gzip":
+        return None
+    level = 1 if compression_opts is None else int(compression_opts)
+    if not 0 <= level <= 9:
+        raise ValueError(f"gzip compression level must be in 0..9, got {compression_opts!r}")
+    return level
+
+
+def _partial_path(path: Path) -> Path:
+    return path.with_name(path.name + PARTIAL_SUFFIX)
+
+
+def _check_target(path: str | Path, overwrite: bool) -> Path:
+    path = Path(path)
+    if path.suffix != SUFFIX:
+        raise ValueError(
+            f"episode files end in {SUFFIX!r} (list_episodes looks for them), got {path}"
+        )
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _write_attrs(
+    f: h5py.File,
+    *,
+    fps: float,
+    task: str,
+    cameras: Sequence[str],
+    sensors: Sequence[str],
+    sensor_serials: Mapping[str, str],
+    color_order: ColorOrder,
+) -> None:
+    if fps <= 0:
+        raise ValueError(f"fps must be positive, got {fps}")
+    if color_order not in ("RGB", "BGR"):
+        raise ValueError(f"tactile_color_order must be 'RGB' or 'BGR', got {color_order!r}")
+    unknown = sorted(set(sensor_serials) - set(sensors))
+    if unknown:
+        raise ValueError(
+            f"sensor_serials names sensors {unknown} that have no tactile stream {list(sensors)}"
+        )
+    f.attrs["format_version"] = FORMAT_VERSION
+    f.attrs["fps"] = float(fps)
+    f.attrs["task"] = str(task)
+    f.attrs["cameras"] = json.dumps(list(cameras))
+    f.attrs["tactile_sensors"] = json.dumps(list(sensors))
+    f.attrs["sensor_serials"] = json.dumps({k: str(v) for k, v in sensor_serials.items()})
+    f.attrs["tactile_color_order"] = color_order
+    f.attrs["sim"] = False
+
+
+def _stream_kwargs(
+    frame_shape: tuple[int, ...], compression: Compression, level: int | None
+) -> dict[str, Any]:
+    return {
+        "chunks": (1, *frame_shape),
+        "compression": compression,
+        "compression_opts": level,
+    }
+
+
+def _vector_kwargs(dim: int, compression: Compression, level: int | None) -> dict[str, Any]:
+    shape = (_VECTOR_CHUNK_ROWS,) if dim == 0 else (_VECTOR_CHUNK_ROWS, dim)
+    # Byte shuffling groups the float32 exponents together, which is what gzip can compress.
+    return {
+        "chunks": shape,
+        "compression": compression,
+        "compression_opts": level,
+        "shuffle": compression is not None,
+    }
+
+
+def _tag_streams(f: h5py.File, sensor_serials: Mapping[str, str], color_order: ColorOrder) -> None:
+    for ds in f[IMAGES_GROUP].values():
+        ds.attrs["color_order"] = "RGB"
+    for name, ds in f[TACTILE_GROUP].items():
+        ds.attrs["color_order"] = color_order
+        ds.attrs["serial"] = str(sensor_serials.get(name, ""))
+
+
+def write_episode(
+    path: str | Path,
+    episode: Episode,
+    *,
+    compression: Compression = "gzip",
+    compression_opts: int | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Write ``episode`` to one HDF5 file (layout in the module docstring) and return its path.
+
+    Args:
+        path: Target file, ending in ``.hdf5``.
+        episode: The demonstration; its arrays are validated by :class:`Episode`.
+        compression: ``"gzip"`` (default), ``"lzf"`` or ``None``; lossless either way.
+        compression_opts: gzip level 0..9 (default 1).
+        overwrite: Replace an existing file instead of raising ``FileExistsError``.
+    """
+    if not isinstance(episode, Episode):
+        raise TypeError(
+            f"episode: expected a tactile_zoo.data.Episode, got {type(episode).__name__}"
+        )
+    level = _check_compression(compression, compression_opts)
+    path = _check_target(path, overwrite)
+    partial = _partial_path(path)
+    try:
+        with h5py.File(partial, "w", track_order=True) as f:
+            _write_attrs(
+                f,
+                fps=episode.fps,
+                task=episode.task,
+                cameras=list(episode.images),
+                sensors=list(episode.tactile),
+                sensor_serials=episode.sensor_serials,
+                color_order=episode.tactile_color_order,
+            )
+            f.attrs["num_frames"] = len(episode)
+            images = f.create_group(IMAGES_GROUP, track_order=True)
+            tactile = f.create_group(TACTILE_GROUP, track_order=True)
+            for group, streams in ((images, episode.images), (tactile, episode.tactile)):
+                for name, frames in streams.items():
+                    group.create_dataset(
+                        name, data=frames, **_stream_kwargs(frames.shape[1:], compression, level)
+                    )
+            _tag_streams(f, episode.sensor_serials, episode.tactile_color_order)
+            for key, arr, dtype in (
+                (QPOS_KEY, episode.qpos, np.float32),
+                (ACTION_KEY, episode.action, np.float32),
+                (GRIPPER_KEY, episode.gripper_closed, np.bool_),
+            ):
+                data = np.asarray(arr, dtype=dtype)
+                kwargs = _vector_kwargs(data.shape[1] if data.ndim == 2 else 0, compression, level)
+                kwargs["chunks"] = (min(len(data), _VECTOR_CHUNK_ROWS), *data.shape[1:])
+                f.create_dataset(key, data=data, **kwargs)
+        os.replace(partial, path)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+    logger.debug("wrote episode of %d steps to %s", len(episode), path)
+    return path
+
+
+# --------------------------------------------------------------------------- reading
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """What an episode file holds, read from its metadata without touching the frames.
+
+    Attributes:
+        path: The file.
+        num_frames: ``T``.
+        fps: Control rate in Hz.
+        task: Task name.
+        cameras: Camera name -> frame shape ``(H, W, 3)``, in stream order.
+        tactile: Tactile sensor name -> frame shape ``(H, W, 3)``, in stream order.
+        state_dim: Width of ``/observations/qpos``.
+        action_dim: Width of ``/action``.
+        sensor_serials: Sensor name -> serial.
+        tactile_color_order: Channel order of the tactile frames.
+        format_version: The file's format version.
+    """
+
+    path: Path
+    num_frames: int
+    fps: float
+    task: str
+    cameras: dict[str, tuple[int, int, int]]
+    tactile: dict[str, tuple[int, int, int]]
+    state_dim: int
+    action_dim: int
+    sensor_serials: dict[str, str] = field(default_factory=dict)
+    tactile_color_order: ColorOrder = "BGR"
+    format_version: int = FORMAT_VERSION
+
+
+def _require(f: h5py.File, key: str, path: Path) -> Any:
+    if key not in f:
+        raise ValueError(
+            f"{path} is not a tactile_zoo episode: missing {key!r} (expected /{IMAGES_GROUP}, "
+            f"/{TACTILE_GROUP}, /{QPOS_KEY}, /{GRIPPER_KEY}, /{ACTION_KEY})"
+        )
+    return f[key]
+
+
+def _ordered(group: h5py.Group, attr: str | None) -> list[str]:
+    # The JSON list in the root attributes fixes the stream order; group iteration is only a
+    # fallback for files written by other tools.
+    names = list(group)
+    if attr is None:
+        return names
+    order = [n for n in json.loads(attr) if n in group]
+    return order + [n for n in names if n not in order]
+
+
+def _info(f: h5py.File, path: Path) -> EpisodeInfo:
+    version = int(f.attrs.get("format_version", 0))
+    if not 1 <= version <= FORMAT_VERSION:
+        raise ValueError(
+            f"{path}: unsupported episode format_version {version} (this tactile_zoo reads "
+            f"1..{FORMAT_VERSION}); upgrade tactile_zoo to read newer files"
+        )
+    images = _require(f, IMAGES_GROUP, path)
+    tactile = _require(f, TACTILE_GROUP, path)
+    qpos = _require(f, QPOS_KEY, path)
+    action = _require(f, ACTION_KEY, path)
+    gripper = _require(f, GRIPPER_KEY, path)
+    t = int(qpos.shape[0])
+    cameras = {n: tuple(images[n].shape[1:]) for n in _ordered(images, f.attrs.get("cameras"))}
+    sensors = {
+        n: tuple(tactile[n].shape[1:]) for n in _ordered(tactile, f.attrs.get("tactile_sensors"))
+    }
+    for kind, group, streams in (("images", images, cameras), ("tactile", tactile, sensors)):
+        for name in streams:
+            if group[name].shape[0] != t:
+                raise ValueError(
+                    f"{path}: /observations/{kind}/{name} has {group[name].shape[0]} frames, "
+                    f"/{QPOS_KEY} has {t}"
+                )
+    if action.shape[0] != t or gripper.shape != (t,):
+        raise ValueError(
+            f"{path}: expected /{ACTION_KEY} ({t}, A) and /{GRIPPER_KEY} ({t},), got "
+            f"{action.shape} and {gripper.shape}"
+        )
+    return EpisodeInfo(
+        path=path,
+        num_frames=t,
+        fps=float(f.attrs["fps"]),
+        task=str(f.attrs.get("task", "")),
+        cameras=cameras,  # type: ignore[arg-type]
+        tactile=sensors,  # type: ignore[arg-type]
+        state_dim=int(qpos.shape[1]),
+        action_dim=int(action.shape[1]),
+        sensor_serials=json.loads(f.attrs.get("sensor_serials", "{}")),
+        tactile_color_order=str(f.attrs.get("tactile_color_order", "BGR")),  # type: ignore[arg-type]
+        format_version=version,
+    )
+
+
+def read_episode_info(path: str | Path) -> EpisodeInfo:
+    """Read the metadata of an episode file (shapes, names, attributes), not its frames."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"episode file not found: {path}")
+    with h5py.File(path, "r") as f:
+        return _info(f, path)
+
+
+def read_episode(path: str | Path) -> Episode:
+    """Read a whole episode file into memory (use :class:`EpisodeDataset` for lazy access)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"episode file not found: {path}")
+    with h5py.File(path, "r") as f:
+        info = _info(f, path)
+        return Episode(
+            images={n: f[IMAGES_GROUP][n][()] for n in info.cameras},
+            tactile={n: f[TACTILE_GROUP][n][()] for n in info.tactile},
+            qpos=f[QPOS_KEY][()].astype(np.float32, copy=False),
+            gripper_closed=f[GRIPPER_KEY][()].astype(bool, copy=False),
+            action=f[ACTION_KEY][()].astype(np.float32, copy=False),
+            fps=info.fps,
+            task=info.task,
+            sensor_serials=dict(info.sensor_serials),
+            tactile_color_order=info.tactile_color_order,
+        )
+
+
+def list_episodes(root: str | Path) -> list[Path]:
+    """Episode files directly under ``root``, sorted by name (``*.hdf5``; partial files excluded)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"episode folder not found: {root}")
+    return sorted(p for p in root.glob(f"*{SUFFIX}") if p.is_file())
+
+
+def episode_path(root: str | Path, index: int) -> Path:
+    """The conventional file name of episode ``index`` under ``root``: ``episode_000042.hdf5``."""
+    if index < 0:
+        raise ValueError(f"episode index must be >= 0, got {index}")
+    return Path(root) / f"episode_{index:06d}{SUFFIX}"
+
+
+# --------------------------------------------------------------------------- step-by-step writer
+
+
+class EpisodeWriter:
+    """Append one control step at a time to a new episode file (the hardware recorder's writer).
+
+    The streams are created at the first :meth:`append` from the arrays it receives; later steps
+    must bring the same cameras, sensors and shapes. The file lives under ``<path>.partial``
+    until :meth:`close` renames it, so an interrupted recording never looks like an episode;
+    leaving a ``with`` block through an exception discards it.
+
+    Example::
+
+        with EpisodeWriter(episode_path(root, 3), fps=30, task="usb_c") as w:
+            for step in recorder:
+                w.append(images={"wrist": rgb}, tactile={"left": bgr}, qpos=q,
+                         gripper_closed=closed, action=a)
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        fps: float = 30.0,
+        task: str = "",
+        sensor_serials: Mapping[str, str] | None = None,
+        tactile_color_order: ColorOrder = "BGR",
+        compression: Compression = "gzip",
+        compression_opts: int | None = None,
+        overwrite: bool = False,
+    ) -> None:
+        self._level = _check_compression(compression, compression_opts)
+        self._compression = compression
+        self.path = _check_target(path, overwrite)
+        self.fps = float(fps)
+        self.task = task
+        self.sensor_serials = dict(sensor_serials or {})
+        self.tactile_color_order = tactile_color_order
+        if self.fps <= 0:
+            raise ValueError(f"fps must be positive, got {fps}")
+        self._partial = _partial_path(self.path)
+        self._file: h5py.File | None = h5py.File(self._partial, "w", track_order=True)
+        self._streams: dict[str, h5py.Dataset] = {}
+        self._length = 0
+
+    def __len__(self) -> int:
+        return self._length
+
+    def __enter__(self) -> EpisodeWriter:
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    def _create(
+        self,
+        images: Mapping[str, np.ndarray],
+        tactile: Mapping[str, np.ndarray],
+        state_dim: int,
+        action_dim: int,
+    ) -> None:
+        assert self._file is not None
+        f = self._file
+        _write_attrs(
+            f,
+            fps=self.fps,
+            task=self.task,
+            cameras=list(images),
+            sensors=list(tactile),
+            sensor_serials=self.sensor_serials,
+            color_order=self.tactile_color_order,
+        )
+        for group_key, streams in ((IMAGES_GROUP, images), (TACTILE_GROUP, tactile)):
+            group = f.create_group(group_key, track_order=True)
+            for name, frame in streams.items():
+                self._streams[f"{group_key}/{name}"] = group.create_dataset(
+                    name,
+                    shape=(0, *frame.shape),
+                    maxshape=(None, *frame.shape),
+                    dtype=np.uint8,
+                    **_stream_kwargs(frame.shape, self._compression, self._level),
+                )
+        _tag_streams(f, self.sensor_serials, self.tactile_color_order)
+        for key, dim, dtype in (
+            (QPOS_KEY, state_dim, np.float32),
+            (ACTION_KEY, action_dim, np.float32),
+            (GRIPPER_KEY, 0, np.bool_),
+        ):
+            shape = (0,) if dim == 0 else (0, dim)
+            self._streams[key] = f.create_dataset(
+                key,
+                shape=shape,
+                maxshape=(None, *shape[1:]),
+                dtype=dtype,
+                **_vector_kwargs(dim, self._compression, self._level),
+            )
+
+    def append(
+        self,
+        *,
+        images: Mapping[str, np.ndarray],
+        tactile: Mapping[str, np.ndarray],
+        qpos: np.ndarray,
+        gripper_closed: bool,
+        action: np.ndarray,
+    ) -> None:
+        """Append one step.
+
+        Args:
+            images: Camera name -> ``(H, W, 3)`` uint8 RGB frame.
+            tactile: Sensor name -> ``(H, W, 3)`` uint8 raw frame in ``tactile_color_order``.
+            qpos: ``(state_dim,)`` state.
+            gripper_closed: Whether the gripper is closed.
+            action: ``(action_dim,)`` commanded action.
+        """
+        if self._file is None:
+            raise ValueError(f"EpisodeWriter for {self.path} is closed")
+        qpos = np.asarray(qpos, dtype=np.float32)
+        action = np.asarray(action, dtype=np.float32)
+        if qpos.ndim != 1 or action.ndim != 1:
+            raise ValueError(
+                f"qpos and action: expected 1-D (state_dim,) and (action_dim,), got shapes "
+                f"{qpos.shape} and {action.shape}"
+            )
+        for kind, streams in (("images", images), ("tactile", tactile)):
+            for name, frame in streams.items():
+                if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8:
+                    raise TypeError(
+                        f"{kind}[{name!r}]: expected a uint8 numpy array, got "
+                        f"{getattr(frame, 'dtype', type(frame).__name__)}"
+                    )
+                if frame.ndim != 3 or frame.shape[-1] != 3:
+                    raise ValueError(f"{kind}[{name!r}]: expected (H, W, 3), got {frame.shape}")
+        if not np.isfinite(qpos).all() or not np.isfinite(action).all():
+            raise ValueError("qpos and action must be finite (got NaN/inf)")
+        if self._length == 0:
+            self._create(images, tactile, len(qpos), len(action))
+        values: dict[str, np.ndarray] = {f"{IMAGES_GROUP}/{n}": v for n, v in images.items()}
+        values.update({f"{TACTILE_GROUP}/{n}": v for n, v in tactile.items()})
+        values[QPOS_KEY] = qpos
+        values[ACTION_KEY] = action
+        values[GRIPPER_KEY] = np.asarray(bool(gripper_closed))
+        if set(values) != set(self._streams):
+            raise ValueError(
+                f"step {self._length}: expected streams {sorted(self._streams)}, got {sorted(values)}"
+            )
+        for key, value in values.items():
+            ds = self._streams[key]
+            if value.shape != ds.shape[1:]:
+                raise ValueError(
+                    f"step {self._length}: {key} expected shape {ds.shape[1:]}, got {value.shape}"
+                )
+        for key, value in values.items():
+            ds = self._streams[key]
+            ds.resize(self._length + 1, axis=0)
+            ds[self._length] = value
+        self._length += 1
+
+    def close(self) -> Path:
+        """Finish the file and rename it to its final ``.hdf5`` path; return that path."""
+        if self._file is None:
+            return self.path
+        if self._length == 0:
+            self.abort()
+            raise ValueError(f"EpisodeWriter for {self.path}: no steps appended, nothing written")
+        self._file.attrs["num_frames"] = self._length
+        self._file.close()
+        self._file = None
+        os.replace(self._partial, self.path)
+        logger.debug("recorded episode of %d steps to %s", self._length, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        """Discard the partial file."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+        if self._partial.exists():
+            logger.warning(
+                "discarding unfinished episode %s (%d steps)", self._partial, self._length
+            )
+            self._partial.unlink()

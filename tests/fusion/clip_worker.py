@@ -1,0 +1,70 @@
+"""Tiny synthetic CLIP pretraining runs for the tests; run under torchrun as a script too.
+
+``python -m torch.distributed.run --nproc_per_node=2 clip_worker.py OUT_DIR`` runs the same
+pretraining as ``pretrain(tiny_config(OUT_DIR), episodes=tiny_episodes())`` in one process.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+
+from tactile_zoo.data import Episode
+
+
+def tiny_episodes(
+    num_tasks: int = 2, per_task: int = 4, length: int = 40, seed: int = 0
+) -> list[Episode]:
+    """Episodes with a 16x16 camera, two 12x16 tactile streams and a closed middle third."""
+    rng = np.random.default_rng(seed)
+    episodes = []
+    for d in range(num_tasks):
+        for _ in range(per_task):
+            closed = np.zeros(length, dtype=bool)
+            closed[length // 3 : 2 * length // 3 + 1] = True
+            tactile = rng.integers(0, 256, (2, length, 12, 16, 3), dtype=np.uint8)
+            # Contact brightens the tactile frames and the camera: a signal to align.
+            tactile[:, closed] = np.clip(tactile[:, closed].astype(int) + 60, 0, 255)
+            images = rng.integers(0, 256, (length, 16, 16, 3), dtype=np.uint8)
+            images[closed, :8] //= 2
+            episodes.append(
+                Episode(
+                    images={"wrist": images},
+                    tactile={"left": tactile[0], "right": tactile[1]},
+                    qpos=rng.normal(size=(length, 2)).astype(np.float32),
+                    gripper_closed=closed,
+                    action=rng.normal(size=(length, 2)).astype(np.float32),
+                    task=f"task{d}",
+                )
+            )
+    return episodes
+
+
+def tiny_config(output_dir: str, **overrides: Any) -> dict[str, Any]:
+    """A ResNet-18-baseline CLIP-R run at 16x16 pixels with narrow projectors."""
+    return {
+        "variant": "clip_r",
+        "encoder": "resnet18",
+        "encoder_kwargs": {"img_size": [16, 16]},
+        "output_dir": output_dir,
+        "vision_pretrained": False,
+        "dim": 16,
+        "hidden_dim": 32,
+        "embed_dim": 8,
+        "batch_size": 8,
+        "min_stride": 5,
+        "steps": 3,
+        "lr": 1e-3,
+        "log_every": 1,
+        "checkpoint_every": 100,
+        "device": "cpu",
+        **overrides,
+    }
+
+
+if __name__ == "__main__":
+    from tactile_zoo.fusion.clip import pretrain
+
+    pretrain(tiny_config(sys.argv[1]), episodes=tiny_episodes())

@@ -1,0 +1,112 @@
+"""Sparsh adaptation (DINO): masked register embedding, crops, a short run from released-layout weights."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from hypothesis import given
+from hypothesis import strategies as st
+
+import tactile_zoo as tz
+from tactile_zoo.data import Episode
+from tactile_zoo.pretrain import DINOObjective, DINOObjectiveConfig, TactileFrames, build_objective
+from tactile_zoo.pretrain.dino import register_embedding, sample_block_masks
+
+from .helpers import fixed_batch_loss, params_equal
+
+GOLDEN_WEIGHTS = (
+    Path(__file__).resolve().parents[1] / "data" / "goldens" / "sparsh" / "weights.safetensors"
+)
+# The golden's architecture (ViT with 96-d tokens, 2 blocks); the weights are size-independent,
+# so a small portrait input keeps the test fast.
+TINY = {"embed_dim": 96, "depth": 2, "num_heads": 2, "img_size": (64, 48)}
+TINY_HEAD = {"out_dim": 256, "hidden_dim": 64, "bottleneck_dim": 32, "teacher_warmup_steps": 4}
+# For the decrease check the target is held still (no teacher EMA, no centre update), so the
+# loss on a fixed batch is a fixed function of the student; the EMA and centring are checked
+# separately below. With them on, DINO's loss first rises while the centre builds up.
+STILL = {**TINY_HEAD, "ema": 1.0, "center_momentum": 1.0}
+
+
+def test_unmasked_register_embedding_equals_encoder_output() -> None:
+    enc = tz.create_encoder("sparsh", **TINY).eval()
+    x = torch.rand(2, 6, 64, 48)
+    with torch.no_grad():
+        assert torch.allclose(register_embedding(enc, x), enc(x)[:, 0], atol=1e-5)
+        # Keeping every token in order is the same as no selection.
+        keep = torch.arange(12).expand(2, 12)
+        assert torch.allclose(register_embedding(enc, x, keep), enc(x)[:, 0], atol=1e-5)
+
+
+@given(
+    batch=st.integers(1, 4), h=st.integers(2, 20), w=st.integers(2, 15), seed=st.integers(0, 999)
+)
+def test_block_masks_are_in_grid_blocks(batch: int, h: int, w: int, seed: int) -> None:
+    masks = sample_block_masks(batch, (h, w), 3, (0.1, 0.48), torch.Generator().manual_seed(seed))
+    assert masks.shape[:2] == (3, batch)
+    assert masks.min() >= 0 and masks.max() < h * w
+    rows, cols = masks // w, masks % w
+    k = masks.shape[-1]
+    bh = int(rows[0, 0].max() - rows[0, 0].min()) + 1
+    bw = int(cols[0, 0].max() - cols[0, 0].min()) + 1
+    assert bh * bw == k  # a full rectangle, no duplicates
+    assert all(len(set(m.tolist())) == k for m in masks.reshape(-1, k))
+
+
+def test_dino_adaptation_decreases_and_loads_back(
+    digit_episodes: list[Episode], tmp_path: Path
+) -> None:
+    torch.manual_seed(0)
+    result = tz.pretrain(
+        "sparsh", digit_episodes, tmp_path / "out", steps=8, batch_size=2, lr=1e-3,
+        encoder_kwargs=TINY, objective_kwargs=STILL, init=GOLDEN_WEIGHTS, num_background_frames=4,
+    )  # fmt: skip
+    released = tz.create_encoder("sparsh", checkpoint=GOLDEN_WEIGHTS, **TINY)
+    adapted = tz.create_encoder("sparsh", checkpoint=tmp_path / "out", **TINY)
+    assert params_equal(adapted, result.encoder)
+    assert not params_equal(adapted, released)
+    frames = TactileFrames(digit_episodes)
+    # pretrain() seeds, then builds the objective: the same two calls rebuild its starting point.
+    torch.manual_seed(0)
+    start = build_objective(
+        "sparsh", encoder_kwargs=TINY, init=GOLDEN_WEIGHTS, objective_kwargs=STILL
+    )
+    assert params_equal(start.encoder, released)
+    trained = DINOObjective(tz.create_encoder("sparsh", **TINY), DINOObjectiveConfig(**STILL))
+    state = torch.load(tmp_path / "out" / "train_state" / "last.pt", weights_only=True)
+    trained.load_state_dict(state["objective"])
+    # Same teacher temperature for both evaluations.
+    start.begin_step(8), trained.begin_step(8)
+    assert fixed_batch_loss(trained, frames) < fixed_batch_loss(start, frames)
+    assert result.history[-1]["teacher_temp"] == pytest.approx(
+        DINOObjectiveConfig(**TINY_HEAD).teacher_temp
+    )
+
+
+def test_teacher_ema_and_centre_updates() -> None:
+    cfg = DINOObjectiveConfig(**TINY_HEAD)
+    obj = DINOObjective(tz.create_encoder("sparsh", **TINY), cfg)
+    assert params_equal(obj.encoder, obj.teacher_encoder) and params_equal(
+        obj.head, obj.teacher_head
+    )
+    before = [p.clone() for p in obj.teacher_head.parameters()]
+    with torch.no_grad():
+        for p in obj.head.parameters():
+            p.add_(1.0)
+    obj.after_step(1)
+    for b, t, s in zip(before, obj.teacher_head.parameters(), obj.head.parameters(), strict=True):
+        assert torch.allclose(t, cfg.ema * b + (1 - cfg.ema) * s)
+    x = torch.rand(3, 6, 64, 48)
+    inputs = obj.prepare(x, torch.Generator().manual_seed(0))
+    assert inputs[1].shape[:2] == (2, 3) and inputs[2].shape[:2] == (8, 3)
+    obj.begin_step(0)
+    _, parts = obj(*inputs)
+    assert float(parts["teacher_temp"]) == pytest.approx(cfg.teacher_temp_start)
+    with torch.no_grad():
+        t_out = obj.teacher_head(obj._embed(obj.teacher_encoder, x, inputs[1]))
+    obj.end_step()
+    assert torch.allclose(
+        obj.center, (1 - cfg.center_momentum) * t_out.mean(0, keepdim=True), atol=1e-6
+    )
+    assert cfg.teacher_temperature(2) == 0.5 * (cfg.teacher_temp_start + cfg.teacher_temp)
