@@ -232,7 +232,9 @@ class _Level(nn.Module):
             self.downsample = downsample
 
 
-class _Mid(nn.Module):
+class MidBlock(nn.Module):
+    """taming's middle block, shared by the encoder and decoder: ResnetBlock, AttnBlock, ResnetBlock."""
+
     def __init__(self, channels: int, dropout: float) -> None:
         super().__init__()
         self.block_1 = ResnetBlock(channels, channels, dropout)
@@ -273,7 +275,7 @@ class VQGANEncoder(nn.Module):
                 nominal //= 2
             levels.append(_Level(blocks, attns, down))
         self.down = nn.ModuleList(levels)
-        self.mid = _Mid(block_in, cfg.dropout)
+        self.mid = MidBlock(block_in, cfg.dropout)
         self.norm_out = _group_norm(block_in)
         self.conv_out = nn.Conv2d(block_in, cfg.z_channels, 3, padding=1)
 

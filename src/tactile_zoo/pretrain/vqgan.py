@@ -33,7 +33,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..encoders.unit import AttnBlock, ResnetBlock, UniTConfig, UniTEncoder, _group_norm
+from ..encoders.unit import (
+    AttnBlock,
+    MidBlock,
+    ResnetBlock,
+    UniTConfig,
+    UniTEncoder,
+    _group_norm,
+)
 from ..hub import StateDict, load_state_dict_strict, read_state_dict
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
@@ -75,17 +82,6 @@ class _UpLevel(nn.Module):
             self.upsample = upsample
 
 
-class _Mid(nn.Module):
-    def __init__(self, channels: int, dropout: float) -> None:
-        super().__init__()
-        self.block_1 = ResnetBlock(channels, channels, dropout)
-        self.attn_1 = AttnBlock(channels)
-        self.block_2 = ResnetBlock(channels, channels, dropout)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.block_2(self.attn_1(self.block_1(x)))
-
-
 class VQGANDecoder(nn.Module):
     """taming ``Decoder``: ``(B, z_channels, h, w) -> (B, out_ch, h * f, w * f)``, ``f = 2 ** (L - 1)``.
 
@@ -103,7 +99,7 @@ class VQGANDecoder(nn.Module):
         block_in = cfg.ch * cfg.ch_mult[-1]
         nominal = cfg.resolution // 2 ** (levels - 1)
         self.conv_in = nn.Conv2d(cfg.z_channels, block_in, 3, padding=1)
-        self.mid = _Mid(block_in, cfg.dropout)
+        self.mid = MidBlock(block_in, cfg.dropout)
         up: list[_UpLevel | None] = [None] * levels
         for i in reversed(range(levels)):
             block_out = cfg.ch * cfg.ch_mult[i]
