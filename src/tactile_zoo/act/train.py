@@ -43,6 +43,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
+from ..config_files import read_mapping_file
 from ..data.dataset import EpisodeDataset
 from ..data.hdf5 import list_episodes, read_episode_info
 from ..hub import WEIGHTS_NAME, load_state_dict_strict
@@ -180,22 +181,7 @@ class TrainConfig:
     @classmethod
     def from_file(cls, path: str | Path) -> TrainConfig:
         """Read a ``.yaml``/``.yml`` or ``.json`` file holding the fields as a mapping."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"training config not found: {path}")
-        text = path.read_text()
-        if path.suffix in (".yaml", ".yml"):
-            import yaml
-
-            values = yaml.safe_load(text)
-        elif path.suffix == ".json":
-            values = json.loads(text)
-        else:
-            raise ValueError(f"training config must be .yaml, .yml or .json, got {path.name}")
-        if not isinstance(values, Mapping):
-            raise ValueError(
-                f"{path}: expected a mapping of TrainConfig fields, got {type(values).__name__}"
-            )
+        values = read_mapping_file(path, "training config")
         try:
             return cls.from_dict(values)
         except TypeError as err:

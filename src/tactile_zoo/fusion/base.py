@@ -51,6 +51,12 @@ class FusionBase(PretrainedMixin, nn.Module):
         self.tactile_dim = tactile_dim
         self.num_tactile_sensors = num_tactile_sensors
 
+    def tactile_projection(self) -> nn.Module:
+        """Per-token map ``tactile_dim -> dim`` (a 1x1 convolution); identity when they agree."""
+        if self.tactile_dim == self.dim:
+            return nn.Identity()
+        return nn.Linear(self.tactile_dim, self.dim)
+
     def output_tokens(self, num_visual: int, num_tactile: int) -> int:
         return num_visual + num_tactile
 

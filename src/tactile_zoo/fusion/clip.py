@@ -50,6 +50,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
+from ..config_files import read_mapping_file
 from ..hub import load_state_dict_strict
 from ..observation import CAMERA_PREFIX, TACTILE_PREFIX, ObservationEncoder
 from ..protocols import TactileEncoder
@@ -729,22 +730,7 @@ class ClipPretrainConfig:
     @classmethod
     def from_file(cls, path: str | Path) -> ClipPretrainConfig:
         """Read a ``.json`` or ``.yaml`` / ``.yml`` file."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"config file not found: {path}")
-        text = path.read_text()
-        if path.suffix in (".yaml", ".yml"):
-            import yaml
-
-            values = yaml.safe_load(text)
-        elif path.suffix == ".json":
-            values = json.loads(text)
-        else:
-            raise ValueError(f"config file must be .json, .yaml or .yml, got {path.name}")
-        if not isinstance(values, Mapping):
-            raise ValueError(
-                f"{path}: expected a mapping of config keys, got {type(values).__name__}"
-            )
+        values = read_mapping_file(path, "pretrain-clip config")
         return cls.from_dict(values)
 
     def to_dict(self) -> dict[str, Any]:

@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from torch import nn
 
 from ..registry import register_fusion
 from .base import FusionBase, TokenJoiner
@@ -37,11 +36,7 @@ class ConcatFusion(FusionBase):
         config = config or ConcatConfig()
         super().__init__(config.dim, config.tactile_dim, config.num_tactile_sensors)
         self.config = config
-        self.proj: nn.Module = (
-            nn.Identity()
-            if config.tactile_dim == config.dim
-            else nn.Linear(config.tactile_dim, config.dim)
-        )
+        self.proj = self.tactile_projection()
         self.joiner = TokenJoiner(config.dim, config.num_tactile_sensors)
 
     def forward(

@@ -64,11 +64,7 @@ class FiLMFusion(FusionBase):
         # Zero last layer: gamma = beta = 0 at start, so training begins from plain Concat.
         nn.init.zeros_(self.film[2].weight)
         nn.init.zeros_(self.film[2].bias)
-        self.proj: nn.Module = (
-            nn.Identity()
-            if config.tactile_dim == config.dim
-            else nn.Linear(config.tactile_dim, config.dim)
-        )
+        self.proj = self.tactile_projection()
         self.joiner = TokenJoiner(config.dim, config.num_tactile_sensors)
 
     def modulation(self, gripper_closed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

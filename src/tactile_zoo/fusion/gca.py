@@ -75,11 +75,7 @@ class GCAFusion(FusionBase):
         config = config or GCAConfig()
         super().__init__(config.dim, config.tactile_dim, config.num_tactile_sensors)
         self.config = config
-        self.proj: nn.Module = (
-            nn.Identity()
-            if config.tactile_dim == config.dim
-            else nn.Linear(config.tactile_dim, config.dim)
-        )
+        self.proj = self.tactile_projection()
         self.norm = nn.LayerNorm(config.dim)
         self.attn = nn.MultiheadAttention(
             config.dim, config.num_heads, dropout=config.dropout, batch_first=True
