@@ -1,6 +1,8 @@
 from __future__ import annotations
 
 import json
+import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -9,8 +11,15 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 import tactile_zoo as tz
-from tactile_zoo.encoders.resnet import RESNET18_WEIGHTS, ResNetEncoder
-from tactile_zoo.hub import CheckpointFormatError, CheckpointMismatchError, read_state_dict
+from tactile_zoo.encoders.resnet import RESNET18_WEIGHTS, ResNetConfig, ResNetEncoder
+from tactile_zoo.encoders.sarl import SARL_DEFAULTS, SARLEncoder
+from tactile_zoo.fusion.concat import ConcatConfig, ConcatFusion
+from tactile_zoo.hub import (
+    CheckpointFormatError,
+    CheckpointMismatchError,
+    PretrainedMixin,
+    read_state_dict,
+)
 
 from .hf_cache import lay_hf_cache
 
@@ -180,3 +189,94 @@ def test_from_pretrained_hub_id_with_revision(tmp_path: Path, hf_offline_cache: 
         assert torch.equal(loaded(x), enc(x))
     with pytest.raises(FileNotFoundError, match="revision " + "b" * 40):
         tz.from_pretrained("lab/tactile-resnet", revision="b" * 40, cache_dir=hf_offline_cache)
+
+
+# --------------------------------------------------------------------------- class-path configs
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: ResNetEncoder(ResNetConfig(img_size=(64, 64))),
+        # A subclass that inherits its parent's constructor records its own class.
+        lambda: SARLEncoder(replace(SARL_DEFAULTS, img_size=(64, 64))),
+    ],
+)
+def test_directly_constructed_encoder_round_trips(tmp_path: Path, make) -> None:
+    enc = _perturbed(make()).eval()
+    enc.save_pretrained(tmp_path / "enc")
+    cfg = json.loads((tmp_path / "enc" / "config.json").read_text())
+    cls = type(enc)
+    assert cfg["kind"] == "class" and cfg["name"] == f"{cls.__module__}.{cls.__name__}"
+    assert cfg["kwargs"]["config"]["img_size"] == [64, 64]
+    x = torch.rand(2, 3, 64, 64)
+    for loaded in (tz.from_pretrained(tmp_path / "enc"), cls.from_pretrained(tmp_path / "enc")):
+        assert type(loaded) is cls and loaded.config == enc.config
+        assert torch.equal(loaded.eval()(x), enc(x))
+
+
+def test_directly_constructed_observation_encoder_nests_its_components(tmp_path: Path) -> None:
+    model = tz.ObservationEncoder(
+        cameras=("wrist",),
+        tactile_sensors=("left",),
+        dim=64,
+        tactile_encoder=ResNetEncoder(ResNetConfig(img_size=(64, 64))),
+        fusion=tz.create_fusion("film", dim=64, tactile_dim=512, num_tactile_sensors=1),
+    )
+    _perturbed(model).eval().save_pretrained(tmp_path / "obs")
+    kwargs = json.loads((tmp_path / "obs" / "config.json").read_text())["kwargs"]
+    assert kwargs["tactile_encoder"]["__component__"]["kind"] == "class"
+    assert kwargs["fusion"]["__component__"]["kind"] == "fusion"
+    loaded = tz.ObservationEncoder.from_pretrained(tmp_path / "obs").eval()
+    obs = {
+        "observation.images.wrist": torch.rand(1, 3, 64, 64),
+        "observation.tactile.left": torch.rand(1, 3, 64, 64),
+        "observation.gripper_closed": torch.tensor([True]),
+    }
+    assert torch.equal(loaded(obs)[0], model(obs)[0])
+
+
+def _with_class(tmp_path: Path, name: str) -> Path:
+    folder = ConcatFusion(ConcatConfig(dim=8, tactile_dim=8)).save_pretrained(tmp_path / "f")
+    cfg = json.loads((folder / "config.json").read_text())
+    (folder / "config.json").write_text(json.dumps({**cfg, "name": name}))
+    return folder
+
+
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        ("this.Zen", "only tactile_zoo classes"),
+        ("tactile_zoo", "only tactile_zoo classes"),
+        ("tactile_zoo._private.Thing", "only tactile_zoo classes"),
+        ("tactile_zoo.no_such_module.Thing", "No module named"),
+        ("tactile_zoo.hub.load_state_dict_strict", "not a tactile_zoo component class"),
+        ("tactile_zoo.fusion.concat.ConcatConfig", "not a tactile_zoo component class"),
+        # Defined elsewhere and only imported there: the class must live where the path says.
+        ("tactile_zoo.fusion.concat.FusionBase", "not a tactile_zoo component class"),
+    ],
+)
+def test_class_paths_outside_tactile_zoo_components_are_refused(
+    tmp_path: Path, name: str, message: str
+) -> None:
+    with pytest.raises(CheckpointFormatError, match=message):
+        tz.from_pretrained(_with_class(tmp_path, name))
+    assert "this" not in sys.modules  # nothing outside tactile_zoo was imported
+
+
+def test_unknown_kind_is_a_format_error(tmp_path: Path) -> None:
+    folder = _with_class(tmp_path, "x")
+    cfg = json.loads((folder / "config.json").read_text())
+    (folder / "config.json").write_text(json.dumps({**cfg, "kind": "gadget"}))
+    with pytest.raises(CheckpointFormatError, match="unknown component kind 'gadget'"):
+        tz.from_pretrained(folder)
+
+
+class _OutsideComponent(PretrainedMixin, nn.Linear):
+    pass
+
+
+def test_classes_outside_tactile_zoo_refuse_to_save(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="only tactile_zoo classes load by class path"):
+        _OutsideComponent(2, 2).save_pretrained(tmp_path / "x")
+    assert not (tmp_path / "x").exists()

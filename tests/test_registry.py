@@ -1,10 +1,18 @@
 from __future__ import annotations
 
+import importlib
+import pkgutil
+import sys
+from pathlib import Path
+
 import pytest
 from torch import nn
 
 import tactile_zoo as tz
-from tactile_zoo.registry import Registry
+from tactile_zoo.registry import ENCODERS, FUSIONS, KINDS, Registry
+
+# A registry whose one built-in name lives in a module written by the test below.
+WIDGETS = Registry("widget", {"lazy_widget": "tz_widget_plugin"})
 
 
 def test_lists_are_sorted_and_filter_with_wildcards() -> None:
@@ -71,3 +79,43 @@ def test_protocol_check_names_missing_members() -> None:
         tz.check_encoder(nn.Linear(2, 2))
     with pytest.raises(TypeError, match="nn.Module"):
         tz.check_fusion(object())
+
+
+def test_builtin_tables_match_the_registrations() -> None:
+    # Import every module a table names and every encoder and fusion module (so a new one that
+    # registers a name missing from the tables is caught), then compare.
+    modules = {m for r in (ENCODERS, FUSIONS, KINDS) for m in r.builtin.values()}
+    for package in (tz.encoders, tz.fusion):
+        modules |= {m.name for m in pkgutil.iter_modules(package.__path__, package.__name__ + ".")}
+    for module in sorted(modules):
+        importlib.import_module(module)
+    for registry in (ENCODERS, FUSIONS, KINDS):
+        registered = {n: registry.get(n).builder.__module__ for n in registry.names()}
+        ours = {n: m for n, m in registered.items() if m.startswith("tactile_zoo.")}
+        assert ours == registry.builtin, registry.kind
+
+
+def test_builtin_names_import_their_module_on_first_use(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "tz_widget_plugin.py").write_text(
+        "from torch import nn\n"
+        "from tests.test_registry import WIDGETS\n\n"
+        "@WIDGETS.register('lazy_widget', licence='MIT')\n"
+        "def lazy_widget() -> nn.Module:\n"
+        "    return nn.Identity()\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "tz_widget_plugin", raising=False)
+    assert WIDGETS.names() == ["lazy_widget"] and "lazy_widget" in WIDGETS
+    assert "tz_widget_plugin" not in sys.modules
+    assert WIDGETS.get("lazy_widget").licence == "MIT"
+    assert "tz_widget_plugin" in sys.modules
+    with pytest.raises(ValueError, match="already registered"):
+        WIDGETS.register("lazy_widget")(lambda: nn.Identity())
+
+
+def test_a_table_entry_whose_module_does_not_register_it_fails_loudly() -> None:
+    registry = Registry("widget", {"ghost": "json"})
+    with pytest.raises(RuntimeError, match="json does not register widget 'ghost'"):
+        registry.get("ghost")

@@ -13,7 +13,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import tactile_zoo as tz
-from tactile_zoo.demo import load_digit_frame
+from tactile_zoo.assets import load_digit_frame
 from tactile_zoo.protocols import InputSpec
 from tactile_zoo.transforms import (
     BackgroundSubtraction,

@@ -1,20 +1,29 @@
 """Saving and loading weights: our own folders, upstream checkpoints and the Hugging Face hub.
 
-Our format is a folder with ``config.json`` (what to build: component kind, registry name and
-constructor arguments) and ``model.safetensors`` (the state dict). It is read from a local
-folder, a local ``model.safetensors`` file (with ``config.json`` beside it) or a hub repository
-id, optionally pinned to a revision. Upstream checkpoints (safetensors, or ``.pth``/``.ckpt``
-pickles read only with ``torch.load(weights_only=True)``) go through each component's key
-mapping. Loading is strict by default: any missing key, unexpected key or shape mismatch is an
-error that lists them all.
+This module does file I/O only. Our format is a folder with ``config.json`` (what to build:
+``kind``, ``name`` and ``kwargs``) and ``model.safetensors`` (the state dict). It is read from a
+local folder, a local ``model.safetensors`` file (with ``config.json`` beside it) or a hub
+repository id, optionally pinned to a revision. Upstream checkpoints (safetensors, or
+``.pth``/``.ckpt`` pickles read only with ``torch.load(weights_only=True)``) go through each
+component's key mapping. Loading is strict by default: any missing key, unexpected key or shape
+mismatch is an error that lists them all.
+
+What a ``kind`` means and how a config becomes a module is :mod:`tactile_zoo.registry`'s
+business. :class:`PretrainedMixin` records what built a module (the registry's name and
+arguments, or its own constructor arguments) and hands configs it reads to the builder the
+registry installs with :func:`set_config_builder`: hub sits below the registry and never
+imports it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import inspect
 import json
 import logging
 import pickle
+import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,10 +33,12 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+# Also importable from here, as before; their home is tactile_zoo.constants.
+from .constants import CONFIG_NAME, WEIGHTS_NAME
+
 logger = logging.getLogger(__name__)
 
-CONFIG_NAME = "config.json"
-WEIGHTS_NAME = "model.safetensors"
+#: Version of the config.json layout written by :meth:`PretrainedMixin.save_pretrained`.
 FORMAT_VERSION = 1
 
 StateDict = dict[str, torch.Tensor]
@@ -222,53 +233,33 @@ def resolve_weight_source(source: WeightSource, *, cache_dir: str | Path | None 
     return snapshot_root / entry
 
 
-# --------------------------------------------------------------------------- factories
+# --------------------------------------------------------------------------- saved folders
 
-Factory = Callable[[str, dict[str, Any]], nn.Module]
-_FACTORIES: dict[str, Factory] = {}
+#: Builds the (unloaded) module a ``config.json`` mapping describes.
+ConfigBuilder = Callable[[Mapping[str, Any]], nn.Module]
+_config_builder: ConfigBuilder | None = None
 
-
-def register_factory(kind: str, factory: Factory) -> None:
-    """Register how ``config.json`` files of ``kind`` are turned back into modules."""
-    if kind in _FACTORIES:
-        raise ValueError(f"a factory for kind {kind!r} is already registered")
-    _FACTORIES[kind] = factory
+#: Marks a constructor argument that is itself a component, stored as its own config.
+COMPONENT_ARG = "__component__"
 
 
-def to_jsonable(value: Any) -> Any:
-    """Convert constructor arguments to JSON types (tuples -> lists, dataclasses -> dicts)."""
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return to_jsonable(dataclasses.asdict(value))
-    if isinstance(value, Mapping):
-        return {str(k): to_jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [to_jsonable(v) for v in value]
-    if isinstance(value, bool | int | float | str) or value is None:
-        return value
-    raise TypeError(
-        f"cannot store argument of type {type(value).__name__} in config.json; "
-        "pass JSON-compatible values (numbers, strings, lists, dicts)"
-    )
+def set_config_builder(builder: ConfigBuilder) -> None:
+    """Install the function :meth:`PretrainedMixin.from_pretrained` builds configs with; the
+    registry does so on import, and ``import tactile_zoo`` always imports the registry."""
+    global _config_builder
+    _config_builder = builder
 
 
-def set_build_config(module: nn.Module, kind: str, name: str, kwargs: Mapping[str, Any]) -> None:
-    """Record what built ``module`` so that ``save_pretrained`` can write it to config.json."""
-    module._tz_build_config = {"kind": kind, "name": name, "kwargs": to_jsonable(dict(kwargs))}
+def _installed_builder() -> ConfigBuilder:
+    if _config_builder is None:
+        raise RuntimeError("no config builder installed: import tactile_zoo.registry first")
+    return _config_builder
 
 
-def get_build_config(module: nn.Module) -> dict[str, Any]:
-    cfg = getattr(module, "_tz_build_config", None)
-    if cfg is None:
-        raise ValueError(
-            f"{type(module).__name__} was not built through tactile_zoo (create_encoder, "
-            "create_fusion, build, ...), so there is no config to save with its weights"
-        )
-    return cfg
-
-
-def _resolve_pretrained(
-    path_or_id: str | Path, *, revision: str | None, cache_dir: str | Path | None
+def resolve_pretrained(
+    path_or_id: str | Path, *, revision: str | None = None, cache_dir: str | Path | None = None
 ) -> tuple[Path, Path]:
+    """The local ``(config.json, model.safetensors)`` of a saved folder, file or hub id."""
     path = Path(path_or_id)
     if path.is_dir():
         config, weights = path / CONFIG_NAME, path / WEIGHTS_NAME
@@ -295,46 +286,41 @@ def _resolve_pretrained(
 
 
 def read_config(config_path: str | Path) -> dict[str, Any]:
-    """Read and validate a tactile_zoo ``config.json``."""
+    """Read a tactile_zoo ``config.json`` and check its layout (not whether its kind exists)."""
     config_path = Path(config_path)
     try:
         cfg = json.loads(config_path.read_text())
     except json.JSONDecodeError as err:
         raise CheckpointFormatError(f"{config_path} is not valid JSON: {err}") from err
-    for key in ("kind", "name", "kwargs"):
-        if key not in cfg:
-            raise CheckpointFormatError(
-                f"{config_path} is not a tactile_zoo config: missing {key!r} "
-                "(expected keys kind, name, kwargs)"
-            )
-    if cfg["kind"] not in _FACTORIES:
+    missing = [k for k in ("kind", "name", "kwargs") if k not in cfg]
+    if missing or not isinstance(cfg["kwargs"], dict):
         raise CheckpointFormatError(
-            f"{config_path}: unknown component kind {cfg['kind']!r}; known: {sorted(_FACTORIES)}"
+            f"{config_path} is not a tactile_zoo config: expected keys kind, name and kwargs "
+            f"(a mapping), missing {missing}"
         )
     return cfg
 
 
-def from_pretrained(
+def load_pretrained(
     path_or_id: str | Path,
+    build: ConfigBuilder,
     *,
     revision: str | None = None,
     strict: bool = True,
     cache_dir: str | Path | None = None,
 ) -> nn.Module:
-    """Build the component described by a saved ``config.json`` and load its weights.
+    """Read a saved folder (see :func:`resolve_pretrained`), ``build`` its config, load its weights.
 
-    Args:
-        path_or_id: A folder written by ``save_pretrained``, its ``model.safetensors`` file, or
-            a hub repository id ``"org/name"``.
-        revision: Hub revision (branch, tag or commit sha) to pin; ignored for local paths.
-        strict: Refuse missing, unexpected or mis-shaped keys (default).
-        cache_dir: Hugging Face cache folder (default: the standard one).
+    Raises:
+        FileNotFoundError: no such folder, file or hub file.
+        CheckpointFormatError: ``config.json`` is malformed or names no known component.
+        CheckpointMismatchError: ``strict`` and the weights do not match the built module.
     """
-    config_path, weights_path = _resolve_pretrained(
+    config_path, weights_path = resolve_pretrained(
         path_or_id, revision=revision, cache_dir=cache_dir
     )
     cfg = read_config(config_path)
-    module = _FACTORIES[cfg["kind"]](cfg["name"], dict(cfg["kwargs"]))
+    module = build(cfg)
     load_state_dict_strict(
         module, load_file(str(weights_path), device="cpu"), strict=strict, source=str(weights_path)
     )
@@ -342,19 +328,135 @@ def from_pretrained(
     return module
 
 
+def to_jsonable(value: Any) -> Any:
+    """Convert constructor arguments to JSON types (tuples -> lists, dataclasses -> dicts)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return to_jsonable(dataclasses.asdict(value))
+    if isinstance(value, Mapping):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, bool | int | float | str) or value is None:
+        return value
+    raise TypeError(
+        f"cannot store argument of type {type(value).__name__} in config.json; "
+        "pass JSON-compatible values (numbers, strings, lists, dicts)"
+    )
+
+
+# --------------------------------------------------------------------------- constructor records
+
+
+def _recording(init: Callable[..., None]) -> Callable[..., None]:
+    @functools.wraps(init)
+    def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
+        # Only the outermost constructor records: the super().__init__ calls it makes find the
+        # slot taken. object.__setattr__ because nn.Module.__init__ has not run yet.
+        if "_tz_init_args" not in self.__dict__:
+            object.__setattr__(self, "_tz_init_args", (args, kwargs))
+        init(self, *args, **kwargs)
+
+    __init__._tz_records = True  # type: ignore[attr-defined]
+    return __init__
+
+
+def _dataclass_hint(cls: type, param: str) -> type | None:
+    """The dataclass that ``cls.__init__`` annotates ``param`` with (``Config`` or
+    ``Config | None``), or ``None``."""
+    try:
+        hint = typing.get_type_hints(inspect.unwrap(cls.__init__)).get(param)
+    except (NameError, TypeError):  # an annotation that cannot be resolved at runtime
+        return None
+    found = [
+        t
+        for t in (hint, *typing.get_args(hint))
+        if isinstance(t, type) and dataclasses.is_dataclass(t)
+    ]
+    return found[0] if len(found) == 1 else None
+
+
+def init_kwargs(cls: type, kwargs: Mapping[str, Any], build: ConfigBuilder) -> dict[str, Any]:
+    """Constructor arguments of ``cls`` from a class config's ``kwargs``: the inverse of
+    :meth:`PretrainedMixin.pretrained_config` (dataclasses rebuilt from ``__init__``'s
+    annotations, nested components through ``build``)."""
+    out = {}
+    for name, value in kwargs.items():
+        if isinstance(value, Mapping) and set(value) == {COMPONENT_ARG}:
+            value = build(value[COMPONENT_ARG])
+        elif isinstance(value, Mapping) and (config_type := _dataclass_hint(cls, name)):
+            value = config_type(**value)
+        out[name] = value
+    return out
+
+
 class PretrainedMixin:
     """``save_pretrained`` / ``from_pretrained`` and checkpoint key mapping for a component.
+
+    Every subclass records the arguments of its constructor (as huggingface_hub's
+    ``ModelHubMixin`` does), so any instance can be saved: a module built by the registry
+    writes its registry name and overrides, any other writes its class path and arguments.
+    Arguments must be JSON values, dataclasses annotated as such in ``__init__``, or other
+    components.
 
     Subclasses override :meth:`checkpoint_filter` to map an upstream state dict onto their own
     key names (like timm's ``checkpoint_filter_fn``), or :meth:`read_checkpoint` for
     multi-file layouts.
     """
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        # Wrap the constructor the class uses, its own or one inherited from a non-mixin base;
+        # one inherited from a recording class already records.
+        if not getattr(cls.__init__, "_tz_records", False):
+            cls.__init__ = _recording(cls.__init__)  # type: ignore[misc]
+
+    def pretrained_config(self) -> dict[str, Any]:
+        """What ``config.json`` stores: the registry's record ``{kind, name, kwargs}`` when the
+        module was built by name, else ``{"kind": "class", "name": <class path>, "kwargs"}``.
+
+        Raises:
+            ValueError: the class lives outside tactile_zoo or was called with ``*args``.
+            TypeError: an argument cannot be stored as JSON.
+        """
+        built = self.__dict__.get("_tz_build_config")
+        if built is not None:
+            return built
+        cls = type(self)
+        path = f"{cls.__module__}.{cls.__qualname__}"
+        if not cls.__module__.startswith("tactile_zoo.") or "<locals>" in path:
+            raise ValueError(
+                f"{path} cannot be rebuilt from config.json: only tactile_zoo classes load by "
+                "class path; register a builder (register_encoder, register_fusion) instead"
+            )
+        args, kwargs = self.__dict__.get("_tz_init_args", ((), {}))
+        bound = inspect.signature(cls.__init__).bind(self, *args, **kwargs)
+        stored: dict[str, Any] = {}
+        for name, value in list(bound.arguments.items())[1:]:
+            kind = bound.signature.parameters[name].kind
+            if kind is inspect.Parameter.VAR_POSITIONAL:
+                raise ValueError(f"{path}: *{name} arguments cannot be stored in config.json")
+            for key, v in (
+                value.items() if kind is inspect.Parameter.VAR_KEYWORD else [(name, value)]
+            ):
+                stored[key] = self._store_arg(cls, key, v)
+        return {"kind": "class", "name": path, "kwargs": stored}
+
+    @staticmethod
+    def _store_arg(cls: type, name: str, value: Any) -> Any:
+        if isinstance(value, PretrainedMixin):
+            return {COMPONENT_ARG: value.pretrained_config()}
+        if dataclasses.is_dataclass(value) and _dataclass_hint(cls, name) is not type(value):
+            raise TypeError(
+                f"{cls.__name__}({name}=...): a {type(value).__name__} is stored only when "
+                f"__init__ annotates {name} with it"
+            )
+        return to_jsonable(value)
+
     def save_pretrained(self, directory: str | Path) -> Path:
-        """Write ``config.json`` and ``model.safetensors`` to ``directory``; return it."""
+        """Write ``config.json`` (see :meth:`pretrained_config`) and ``model.safetensors`` to
+        ``directory``; return it."""
         assert isinstance(self, nn.Module)
-        cfg = dict(get_build_config(self))
-        cfg["format_version"] = FORMAT_VERSION
+        cfg = {**self.pretrained_config(), "format_version": FORMAT_VERSION}
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
@@ -372,8 +474,14 @@ class PretrainedMixin:
         strict: bool = True,
         cache_dir: str | Path | None = None,
     ) -> ModuleT:
-        """Load a component saved by ``save_pretrained`` (see :func:`from_pretrained`)."""
-        module = from_pretrained(path_or_id, revision=revision, strict=strict, cache_dir=cache_dir)
+        """Load a component saved by ``save_pretrained`` (see :func:`load_pretrained`).
+
+        Raises:
+            TypeError: the folder holds another class of component.
+        """
+        module = load_pretrained(
+            path_or_id, _installed_builder(), revision=revision, strict=strict, cache_dir=cache_dir
+        )
         if not isinstance(module, cls):
             raise TypeError(
                 f"{path_or_id} holds a {type(module).__name__}, not a {cls.__name__}; "
@@ -401,12 +509,10 @@ class PretrainedMixin:
         if not path.exists():
             raise FileNotFoundError(f"checkpoint not found: {path}")
         if path.is_dir() and (path / CONFIG_NAME).is_file() and (path / WEIGHTS_NAME).is_file():
-            saved = read_config(path / CONFIG_NAME)
-            own = get_build_config(self)
-            if saved["name"] != own["name"]:
-                logger.warning(
-                    "loading weights saved for %r into %r from %s", saved["name"], own["name"], path
-                )
+            saved = read_config(path / CONFIG_NAME)["name"]
+            own = (self.__dict__.get("_tz_build_config") or {}).get("name", saved)
+            if saved != own:
+                logger.warning("loading weights saved for %r into %r from %s", saved, own, path)
             state_dict = load_file(str(path / WEIGHTS_NAME), device="cpu")
         else:
             state_dict = self.read_checkpoint(path)

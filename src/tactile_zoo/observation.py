@@ -21,19 +21,19 @@ from typing import Any
 import torch
 from torch import nn
 
-from .hub import PretrainedMixin, register_factory, set_build_config
+from .constants import (
+    CAMERA_PREFIX,
+    GRIPPER_CLOSED_KEY,
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    OBSERVATION_PREFIX,
+    TACTILE_PREFIX,
+)
+from .hub import PretrainedMixin, resolve_weight_source
 from .pos_embed import sine_1d, sine_2d
 from .protocols import Fusion, TactileEncoder
-from .registry import create_encoder, create_fusion
+from .registry import create_encoder, create_fusion, register_factory, set_build_config
 from .validation import check_flags, check_images
-
-CAMERA_PREFIX = "observation.images."
-TACTILE_PREFIX = "observation.tactile."
-STATE_KEY = "observation.state"
-GRIPPER_KEY = "observation.gripper_closed"
-
-_IMAGENET_MEAN = (0.485, 0.456, 0.406)
-_IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 class ObservationEncoder(PretrainedMixin, nn.Module):
@@ -84,10 +84,10 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
         self.tactile_encoder = tactile_encoder
         self.fusion = fusion
         self.register_buffer(
-            "image_mean", torch.tensor(_IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False
+            "image_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False
         )
         self.register_buffer(
-            "image_std", torch.tensor(_IMAGENET_STD).view(1, 3, 1, 1), persistent=False
+            "image_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False
         )
         self._layout_cache: dict[tuple[Any, ...], tuple[torch.Tensor, dict[str, slice]]] = {}
         self.token_groups: dict[str, slice] = {}
@@ -127,12 +127,12 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
             TACTILE_PREFIX + s for s in self.tactile_sensors
         ]
         if self.uses_gripper_state:
-            keys.append(GRIPPER_KEY)
+            keys.append(GRIPPER_CLOSED_KEY)
         return tuple(keys)
 
     def _require(self, obs: Mapping[str, torch.Tensor], key: str) -> torch.Tensor:
         if key not in obs:
-            present = sorted(k for k in obs if k.startswith("observation."))
+            present = sorted(k for k in obs if k.startswith(OBSERVATION_PREFIX))
             raise KeyError(
                 f"observation is missing {key!r}; expected keys {list(self.input_keys)}, got {present}"
             )
@@ -168,7 +168,9 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
         else:
             tactile, tactile_layout = self._encode_tactile(obs, batch)
             if self.uses_gripper_state:
-                gripper = check_flags(self._require(obs, GRIPPER_KEY), GRIPPER_KEY, batch=batch)
+                gripper = check_flags(
+                    self._require(obs, GRIPPER_CLOSED_KEY), GRIPPER_CLOSED_KEY, batch=batch
+                )
             else:
                 gripper = torch.zeros(batch, dtype=torch.bool, device=tactile.device)
             tokens = self.fusion(visual, tactile, gripper)
@@ -341,7 +343,6 @@ def build(
     )
     if vision_pretrained:
         from .encoders.resnet import RESNET18_WEIGHTS
-        from .hub import resolve_weight_source
 
         module.camera_encoder.load_checkpoint(
             resolve_weight_source(RESNET18_WEIGHTS, cache_dir=cache_dir)

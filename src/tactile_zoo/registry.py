@@ -1,19 +1,26 @@
-"""Name -> builder registries for tactile encoders and fusion layers, in the style of timm.
+"""Name -> builder registries for tactile encoders, fusion layers and saved component kinds.
 
 A component module registers a builder with a decorator::
 
     @register_encoder("resnet18", weights=WeightSource(...), licence="BSD-3-Clause")
     def resnet18(**overrides) -> ResNetEncoder: ...
 
-and users build it by name with :func:`create_encoder` / :func:`create_fusion`.
+and users build it by name with :func:`create_encoder` / :func:`create_fusion`. The built-in
+names are listed below with the module that registers each, so listing them imports nothing and
+building one imports only its module (timm, for instance, loads with the first ViT).
+
+The kinds of ``config.json`` (``encoder``, ``fusion``, ``observation_encoder``,
+``act_policy``, ``class``) are a registry too: :func:`from_pretrained` builds a saved folder's
+module through the factory of its kind and loads the weights.
 """
 
 from __future__ import annotations
 
 import difflib
 import fnmatch
+import importlib
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -21,17 +28,47 @@ from typing import Any, TypeVar
 from torch import nn
 
 from .hub import (
+    CheckpointFormatError,
     PretrainedMixin,
     WeightSource,
-    register_factory,
+    init_kwargs,
+    load_pretrained,
     resolve_weight_source,
-    set_build_config,
+    set_config_builder,
+    to_jsonable,
 )
 from .protocols import Fusion, TactileEncoder, check_encoder, check_fusion
 
 logger = logging.getLogger(__name__)
 
 BuilderT = TypeVar("BuilderT", bound=Callable[..., nn.Module])
+
+# Built-in name -> the module whose import registers it. tests/test_registry.py checks these
+# tables against the real registrations, so they cannot drift.
+BUILTIN_ENCODERS = {
+    "resnet18": "tactile_zoo.encoders.resnet",
+    "sarl": "tactile_zoo.encoders.sarl",
+    "sparsh": "tactile_zoo.encoders.sparsh",
+    "sparsh_base": "tactile_zoo.encoders.sparsh",
+    "sparsh_small": "tactile_zoo.encoders.sparsh",
+    "t3": "tactile_zoo.encoders.t3",
+    "t3_medium": "tactile_zoo.encoders.t3",
+    "unit": "tactile_zoo.encoders.unit",
+}
+BUILTIN_FUSIONS = {
+    "concat": "tactile_zoo.fusion.concat",
+    "film": "tactile_zoo.fusion.film",
+    "gca": "tactile_zoo.fusion.gca",
+    "clip_r": "tactile_zoo.fusion.clip",
+    "clip_t": "tactile_zoo.fusion.clip",
+}
+BUILTIN_KINDS = {
+    "encoder": __name__,
+    "fusion": __name__,
+    "class": __name__,
+    "observation_encoder": "tactile_zoo.observation",
+    "act_policy": "tactile_zoo.act.policy",
+}
 
 
 @dataclass(frozen=True)
@@ -57,10 +94,17 @@ class Entry:
 
 
 class Registry:
-    """A set of uniquely named builders of one kind (``"encoder"`` or ``"fusion"``)."""
+    """A set of uniquely named builders of one kind (``"encoder"``, ``"fusion"``, ...).
 
-    def __init__(self, kind: str) -> None:
+    Args:
+        kind: What the builders build, for messages.
+        builtin: Name -> module that registers it when imported; :meth:`get` imports it on
+            first use and :meth:`names` lists it without importing anything.
+    """
+
+    def __init__(self, kind: str, builtin: Mapping[str, str] | None = None) -> None:
         self.kind = kind
+        self.builtin = dict(builtin or {})
         self._entries: dict[str, Entry] = {}
 
     def register(
@@ -75,11 +119,11 @@ class Registry:
         """Decorator registering a builder under ``name``; a name can be registered once."""
 
         def decorator(builder: BuilderT) -> BuilderT:
-            if name in self._entries:
-                raise ValueError(
-                    f"{self.kind} {name!r} is already registered "
-                    f"(by {self._entries[name].builder.__module__})"
-                )
+            owner = self._entries[name].builder.__module__ if name in self._entries else None
+            if owner is None and self.builtin.get(name, builder.__module__) != builder.__module__:
+                owner = self.builtin[name]
+            if owner is not None:
+                raise ValueError(f"{self.kind} {name!r} is already registered (by {owner})")
             doc = (builder.__doc__ or "").strip().splitlines()
             self._entries[name] = Entry(
                 name=name,
@@ -94,15 +138,22 @@ class Registry:
         return decorator
 
     def names(self, pattern: str = "*") -> list[str]:
-        """Sorted names matching the fnmatch ``pattern`` (e.g. ``"sp*"``)."""
-        return sorted(n for n in self._entries if fnmatch.fnmatchcase(n, pattern))
+        """Sorted names (built-in and registered) matching the fnmatch ``pattern`` (``"sp*"``)."""
+        return sorted(
+            n for n in {**self.builtin, **self._entries} if fnmatch.fnmatchcase(n, pattern)
+        )
 
     def get(self, name: str) -> Entry:
-        """The entry for ``name``; an unknown name raises ``KeyError`` listing close matches."""
+        """The entry for ``name``, importing its built-in module on first use; an unknown name
+        raises ``KeyError`` listing close matches."""
+        if name not in self._entries and name in self.builtin:
+            importlib.import_module(self.builtin[name])
+            if name not in self._entries:
+                raise RuntimeError(f"{self.builtin[name]} does not register {self.kind} {name!r}")
         try:
             return self._entries[name]
         except KeyError:
-            close = difflib.get_close_matches(name, self._entries, n=5, cutoff=0.4)
+            close = difflib.get_close_matches(name, self.names(), n=5, cutoff=0.4)
             close += [n for n in self.names(f"{name}*") if n not in close]
             hint = f" Did you mean: {', '.join(close)}?" if close else ""
             raise KeyError(
@@ -110,23 +161,25 @@ class Registry:
             ) from None
 
     def __contains__(self, name: object) -> bool:
-        return name in self._entries
+        return name in self._entries or name in self.builtin
 
 
-ENCODERS = Registry("encoder")
-FUSIONS = Registry("fusion")
+ENCODERS = Registry("encoder", BUILTIN_ENCODERS)
+FUSIONS = Registry("fusion", BUILTIN_FUSIONS)
+#: config.json kind -> factory ``(name, kwargs) -> module``.
+KINDS = Registry("component kind", BUILTIN_KINDS)
 
 register_encoder = ENCODERS.register
 register_fusion = FUSIONS.register
 
 
 def list_encoders(pattern: str = "*") -> list[str]:
-    """Registered tactile encoder names matching the fnmatch ``pattern``, sorted."""
+    """Tactile encoder names (built-in and registered) matching the fnmatch ``pattern``, sorted."""
     return ENCODERS.names(pattern)
 
 
 def list_fusions(pattern: str = "*") -> list[str]:
-    """Registered fusion names matching the fnmatch ``pattern``, sorted."""
+    """Fusion names (built-in and registered) matching the fnmatch ``pattern``, sorted."""
     return FUSIONS.names(pattern)
 
 
@@ -206,5 +259,103 @@ def _load_weights(
     model.load_checkpoint(checkpoint, strict=strict)
 
 
+# --------------------------------------------------------------------------- saved kinds
+
+Factory = Callable[[str, dict[str, Any]], nn.Module]
+
+
+def register_factory(kind: str, factory: Factory) -> None:
+    """Register how ``config.json`` files of ``kind`` are turned back into modules."""
+    KINDS.register(kind)(factory)
+
+
+def set_build_config(module: nn.Module, kind: str, name: str, kwargs: Mapping[str, Any]) -> None:
+    """Record what built ``module`` so that ``save_pretrained`` writes it to config.json."""
+    module._tz_build_config = {"kind": kind, "name": name, "kwargs": to_jsonable(dict(kwargs))}
+
+
+def get_build_config(module: nn.Module) -> dict[str, Any]:
+    """The config ``module.save_pretrained`` would write (see ``PretrainedMixin``).
+
+    Raises:
+        ValueError: ``module`` cannot be saved (not a ``PretrainedMixin``, or its class is not
+            one of tactile_zoo's).
+    """
+    if not isinstance(module, PretrainedMixin):
+        raise ValueError(f"{type(module).__name__} is no PretrainedMixin: it has no config to save")
+    return module.pretrained_config()
+
+
+def build_from_config(config: Mapping[str, Any]) -> nn.Module:
+    """The module a ``config.json`` mapping ``{kind, name, kwargs}`` describes, weights unloaded.
+
+    Raises:
+        CheckpointFormatError: unknown kind, or a class path tactile_zoo does not load.
+    """
+    if config["kind"] not in KINDS:
+        raise CheckpointFormatError(
+            f"unknown component kind {config['kind']!r} in config.json; known: {KINDS.names()}"
+        )
+    return KINDS.get(config["kind"]).builder(config["name"], dict(config["kwargs"]))
+
+
+def _build_class(path: str, kwargs: dict[str, Any]) -> nn.Module:
+    # The path is data from a file: only an existing tactile_zoo module is imported, and only a
+    # public PretrainedMixin class defined there is called, never an arbitrary callable.
+    module_name, _, attr = path.rpartition(".")
+    parts = path.split(".")
+    if (
+        len(parts) < 2
+        or parts[0] != "tactile_zoo"
+        or not all(p.isidentifier() and p[0] != "_" for p in parts)
+    ):
+        raise CheckpointFormatError(
+            f"config.json names the class {path!r}; only tactile_zoo classes are loaded by path"
+        )
+    try:
+        cls = getattr(importlib.import_module(module_name), attr, None)
+    except ImportError as err:
+        raise CheckpointFormatError(f"config.json names the class {path!r}: {err}") from err
+    if not (
+        isinstance(cls, type)
+        and issubclass(cls, PretrainedMixin)
+        and issubclass(cls, nn.Module)
+        and cls.__module__ == module_name
+    ):
+        raise CheckpointFormatError(
+            f"config.json names {path!r}, which is not a tactile_zoo component class "
+            "(a PretrainedMixin subclass)"
+        )
+    return cls(**init_kwargs(cls, kwargs, build_from_config))
+
+
+def from_pretrained(
+    path_or_id: str | Path,
+    *,
+    revision: str | None = None,
+    strict: bool = True,
+    cache_dir: str | Path | None = None,
+) -> nn.Module:
+    """Build the component described by a saved ``config.json`` and load its weights.
+
+    Args:
+        path_or_id: A folder written by ``save_pretrained``, its ``model.safetensors`` file, or
+            a hub repository id ``"org/name"``.
+        revision: Hub revision (branch, tag or commit sha) to pin; ignored for local paths.
+        strict: Refuse missing, unexpected or mis-shaped keys (default).
+        cache_dir: Hugging Face cache folder (default: the standard one).
+
+    Raises:
+        FileNotFoundError: no such folder, file or hub file.
+        CheckpointFormatError: malformed config, unknown kind or a refused class path.
+        CheckpointMismatchError: ``strict`` and the weights do not match.
+    """
+    return load_pretrained(
+        path_or_id, build_from_config, revision=revision, strict=strict, cache_dir=cache_dir
+    )
+
+
 register_factory("encoder", lambda name, kwargs: create_encoder(name, **kwargs))
 register_factory("fusion", lambda name, kwargs: create_fusion(name, **kwargs))
+register_factory("class", _build_class)
+set_config_builder(build_from_config)

@@ -7,6 +7,7 @@ import h5py
 import numpy as np
 import pytest
 
+from tactile_zoo.constants import EPISODE_FORMAT_VERSION
 from tactile_zoo.data import (
     Episode,
     EpisodeWriter,
@@ -16,7 +17,6 @@ from tactile_zoo.data import (
     read_episode_info,
     write_episode,
 )
-from tactile_zoo.data.hdf5 import FORMAT_VERSION
 
 
 def _episode(t: int = 7, seed: int = 0) -> Episode:
@@ -71,7 +71,7 @@ def test_write_read_round_trip_is_exact(tmp_path: Path, compression: str | None)
 def test_layout_attributes_chunking_and_compression(tmp_path: Path) -> None:
     path = write_episode(tmp_path / "episode_000000.hdf5", _episode(t=9), compression_opts=4)
     with h5py.File(path, "r") as f:
-        assert f.attrs["format_version"] == FORMAT_VERSION
+        assert f.attrs["format_version"] == EPISODE_FORMAT_VERSION
         assert f.attrs["fps"] == 30.0 and f.attrs["task"] == "usb_c"
         assert f.attrs["num_frames"] == 9 and not f.attrs["sim"]
         assert f.attrs["tactile_color_order"] == "BGR"
@@ -184,7 +184,7 @@ def test_bad_inputs_and_files_raise_clear_errors(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="missing 'observations/images'"):
         read_episode(tmp_path / "d.hdf5")
     with h5py.File(tmp_path / "a.hdf5", "a") as f:
-        f.attrs["format_version"] = FORMAT_VERSION + 1
+        f.attrs["format_version"] = EPISODE_FORMAT_VERSION + 1
     with pytest.raises(ValueError, match="unsupported episode format_version"):
         read_episode(tmp_path / "a.hdf5")
     with pytest.raises(FileNotFoundError):

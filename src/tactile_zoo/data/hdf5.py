@@ -8,8 +8,8 @@ Layout of ``episode_000000.hdf5`` (``T`` control steps)::
     /observations/gripper_closed      (T,) bool
     /action                           (T, action_dim) float32
 
-Root attributes: ``format_version`` (int, :data:`FORMAT_VERSION`), ``fps`` (Hz), ``task``,
-``num_frames``, ``cameras`` and ``tactile_sensors`` (JSON lists, the stream order),
+Root attributes: ``format_version`` (int, ``constants.EPISODE_FORMAT_VERSION``), ``fps`` (Hz),
+``task``, ``num_frames``, ``cameras`` and ``tactile_sensors`` (JSON lists, the stream order),
 ``sensor_serials`` (JSON object sensor -> serial), ``tactile_color_order`` (``"BGR"`` for
 digit-interface frames), ``sim`` (``False``; ACT's readers expect it). Every tactile dataset also
 carries its own ``serial`` and ``color_order`` attributes, every camera dataset
@@ -38,20 +38,20 @@ from typing import Any, Literal
 import h5py
 import numpy as np
 
+from ..constants import (
+    EPISODE_FORMAT_VERSION,
+    EPISODE_SUFFIX,
+    H5_ACTION_KEY,
+    H5_GRIPPER_KEY,
+    H5_IMAGES_GROUP,
+    H5_QPOS_KEY,
+    H5_TACTILE_GROUP,
+    PARTIAL_SUFFIX,
+)
 from ..protocols import ColorOrder
 from .episode import Episode
 
 logger = logging.getLogger(__name__)
-
-FORMAT_VERSION = 1
-SUFFIX = ".hdf5"
-PARTIAL_SUFFIX = ".partial"
-
-IMAGES_GROUP = "observations/images"
-TACTILE_GROUP = "observations/tactile"
-QPOS_KEY = "observations/qpos"
-GRIPPER_KEY = "observations/gripper_closed"
-ACTION_KEY = "action"
 
 # Rows per chunk of the small per-step arrays: large enough that a whole episode's state is a few
 # chunks (cheap to read for dataset statistics), small enough to grow step by step.
@@ -77,9 +77,9 @@ def _partial_path(path: Path) -> Path:
 
 def _check_target(path: str | Path, overwrite: bool) -> Path:
     path = Path(path)
-    if path.suffix != SUFFIX:
+    if path.suffix != EPISODE_SUFFIX:
         raise ValueError(
-            f"episode files end in {SUFFIX!r} (list_episodes looks for them), got {path}"
+            f"episode files end in {EPISODE_SUFFIX!r} (list_episodes looks for them), got {path}"
         )
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
@@ -106,7 +106,7 @@ def _write_attrs(
         raise ValueError(
             f"sensor_serials names sensors {unknown} that have no tactile stream {list(sensors)}"
         )
-    f.attrs["format_version"] = FORMAT_VERSION
+    f.attrs["format_version"] = EPISODE_FORMAT_VERSION
     f.attrs["fps"] = float(fps)
     f.attrs["task"] = str(task)
     f.attrs["cameras"] = json.dumps(list(cameras))
@@ -138,9 +138,9 @@ def _vector_kwargs(dim: int, compression: Compression, level: int | None) -> dic
 
 
 def _tag_streams(f: h5py.File, sensor_serials: Mapping[str, str], color_order: ColorOrder) -> None:
-    for ds in f[IMAGES_GROUP].values():
+    for ds in f[H5_IMAGES_GROUP].values():
         ds.attrs["color_order"] = "RGB"
-    for name, ds in f[TACTILE_GROUP].items():
+    for name, ds in f[H5_TACTILE_GROUP].items():
         ds.attrs["color_order"] = color_order
         ds.attrs["serial"] = str(sensor_serials.get(name, ""))
 
@@ -181,8 +181,8 @@ def write_episode(
                 color_order=episode.tactile_color_order,
             )
             f.attrs["num_frames"] = len(episode)
-            images = f.create_group(IMAGES_GROUP, track_order=True)
-            tactile = f.create_group(TACTILE_GROUP, track_order=True)
+            images = f.create_group(H5_IMAGES_GROUP, track_order=True)
+            tactile = f.create_group(H5_TACTILE_GROUP, track_order=True)
             for group, streams in ((images, episode.images), (tactile, episode.tactile)):
                 for name, frames in streams.items():
                     group.create_dataset(
@@ -190,9 +190,9 @@ def write_episode(
                     )
             _tag_streams(f, episode.sensor_serials, episode.tactile_color_order)
             for key, arr, dtype in (
-                (QPOS_KEY, episode.qpos, np.float32),
-                (ACTION_KEY, episode.action, np.float32),
-                (GRIPPER_KEY, episode.gripper_closed, np.bool_),
+                (H5_QPOS_KEY, episode.qpos, np.float32),
+                (H5_ACTION_KEY, episode.action, np.float32),
+                (H5_GRIPPER_KEY, episode.gripper_closed, np.bool_),
             ):
                 data = np.asarray(arr, dtype=dtype)
                 kwargs = _vector_kwargs(data.shape[1] if data.ndim == 2 else 0, compression, level)
@@ -237,14 +237,14 @@ class EpisodeInfo:
     action_dim: int
     sensor_serials: dict[str, str] = field(default_factory=dict)
     tactile_color_order: ColorOrder = "BGR"
-    format_version: int = FORMAT_VERSION
+    format_version: int = EPISODE_FORMAT_VERSION
 
 
 def _require(f: h5py.File, key: str, path: Path) -> Any:
     if key not in f:
         raise ValueError(
-            f"{path} is not a tactile_zoo episode: missing {key!r} (expected /{IMAGES_GROUP}, "
-            f"/{TACTILE_GROUP}, /{QPOS_KEY}, /{GRIPPER_KEY}, /{ACTION_KEY})"
+            f"{path} is not a tactile_zoo episode: missing {key!r} (expected /{H5_IMAGES_GROUP}, "
+            f"/{H5_TACTILE_GROUP}, /{H5_QPOS_KEY}, /{H5_GRIPPER_KEY}, /{H5_ACTION_KEY})"
         )
     return f[key]
 
@@ -261,16 +261,16 @@ def _ordered(group: h5py.Group, attr: str | None) -> list[str]:
 
 def _info(f: h5py.File, path: Path) -> EpisodeInfo:
     version = int(f.attrs.get("format_version", 0))
-    if not 1 <= version <= FORMAT_VERSION:
+    if not 1 <= version <= EPISODE_FORMAT_VERSION:
         raise ValueError(
             f"{path}: unsupported episode format_version {version} (this tactile_zoo reads "
-            f"1..{FORMAT_VERSION}); upgrade tactile_zoo to read newer files"
+            f"1..{EPISODE_FORMAT_VERSION}); upgrade tactile_zoo to read newer files"
         )
-    images = _require(f, IMAGES_GROUP, path)
-    tactile = _require(f, TACTILE_GROUP, path)
-    qpos = _require(f, QPOS_KEY, path)
-    action = _require(f, ACTION_KEY, path)
-    gripper = _require(f, GRIPPER_KEY, path)
+    images = _require(f, H5_IMAGES_GROUP, path)
+    tactile = _require(f, H5_TACTILE_GROUP, path)
+    qpos = _require(f, H5_QPOS_KEY, path)
+    action = _require(f, H5_ACTION_KEY, path)
+    gripper = _require(f, H5_GRIPPER_KEY, path)
     t = int(qpos.shape[0])
     cameras = {n: tuple(images[n].shape[1:]) for n in _ordered(images, f.attrs.get("cameras"))}
     sensors = {
@@ -281,11 +281,11 @@ def _info(f: h5py.File, path: Path) -> EpisodeInfo:
             if group[name].shape[0] != t:
                 raise ValueError(
                     f"{path}: /observations/{kind}/{name} has {group[name].shape[0]} frames, "
-                    f"/{QPOS_KEY} has {t}"
+                    f"/{H5_QPOS_KEY} has {t}"
                 )
     if action.shape[0] != t or gripper.shape != (t,):
         raise ValueError(
-            f"{path}: expected /{ACTION_KEY} ({t}, A) and /{GRIPPER_KEY} ({t},), got "
+            f"{path}: expected /{H5_ACTION_KEY} ({t}, A) and /{H5_GRIPPER_KEY} ({t},), got "
             f"{action.shape} and {gripper.shape}"
         )
     return EpisodeInfo(
@@ -320,11 +320,11 @@ def read_episode(path: str | Path) -> Episode:
     with h5py.File(path, "r") as f:
         info = _info(f, path)
         return Episode(
-            images={n: f[IMAGES_GROUP][n][()] for n in info.cameras},
-            tactile={n: f[TACTILE_GROUP][n][()] for n in info.tactile},
-            qpos=f[QPOS_KEY][()].astype(np.float32, copy=False),
-            gripper_closed=f[GRIPPER_KEY][()].astype(bool, copy=False),
-            action=f[ACTION_KEY][()].astype(np.float32, copy=False),
+            images={n: f[H5_IMAGES_GROUP][n][()] for n in info.cameras},
+            tactile={n: f[H5_TACTILE_GROUP][n][()] for n in info.tactile},
+            qpos=f[H5_QPOS_KEY][()].astype(np.float32, copy=False),
+            gripper_closed=f[H5_GRIPPER_KEY][()].astype(bool, copy=False),
+            action=f[H5_ACTION_KEY][()].astype(np.float32, copy=False),
             fps=info.fps,
             task=info.task,
             sensor_serials=dict(info.sensor_serials),
@@ -337,14 +337,14 @@ def list_episodes(root: str | Path) -> list[Path]:
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"episode folder not found: {root}")
-    return sorted(p for p in root.glob(f"*{SUFFIX}") if p.is_file())
+    return sorted(p for p in root.glob(f"*{EPISODE_SUFFIX}") if p.is_file())
 
 
 def episode_path(root: str | Path, index: int) -> Path:
     """The conventional file name of episode ``index`` under ``root``: ``episode_000042.hdf5``."""
     if index < 0:
         raise ValueError(f"episode index must be >= 0, got {index}")
-    return Path(root) / f"episode_{index:06d}{SUFFIX}"
+    return Path(root) / f"episode_{index:06d}{EPISODE_SUFFIX}"
 
 
 # --------------------------------------------------------------------------- step-by-step writer
@@ -422,7 +422,7 @@ class EpisodeWriter:
             sensor_serials=self.sensor_serials,
             color_order=self.tactile_color_order,
         )
-        for group_key, streams in ((IMAGES_GROUP, images), (TACTILE_GROUP, tactile)):
+        for group_key, streams in ((H5_IMAGES_GROUP, images), (H5_TACTILE_GROUP, tactile)):
             group = f.create_group(group_key, track_order=True)
             for name, frame in streams.items():
                 self._streams[f"{group_key}/{name}"] = group.create_dataset(
@@ -434,9 +434,9 @@ class EpisodeWriter:
                 )
         _tag_streams(f, self.sensor_serials, self.tactile_color_order)
         for key, dim, dtype in (
-            (QPOS_KEY, state_dim, np.float32),
-            (ACTION_KEY, action_dim, np.float32),
-            (GRIPPER_KEY, 0, np.bool_),
+            (H5_QPOS_KEY, state_dim, np.float32),
+            (H5_ACTION_KEY, action_dim, np.float32),
+            (H5_GRIPPER_KEY, 0, np.bool_),
         ):
             shape = (0,) if dim == 0 else (0, dim)
             self._streams[key] = f.create_dataset(
@@ -487,11 +487,11 @@ class EpisodeWriter:
             raise ValueError("qpos and action must be finite (got NaN/inf)")
         if self._length == 0:
             self._create(images, tactile, len(qpos), len(action))
-        values: dict[str, np.ndarray] = {f"{IMAGES_GROUP}/{n}": v for n, v in images.items()}
-        values.update({f"{TACTILE_GROUP}/{n}": v for n, v in tactile.items()})
-        values[QPOS_KEY] = qpos
-        values[ACTION_KEY] = action
-        values[GRIPPER_KEY] = np.asarray(bool(gripper_closed))
+        values: dict[str, np.ndarray] = {f"{H5_IMAGES_GROUP}/{n}": v for n, v in images.items()}
+        values.update({f"{H5_TACTILE_GROUP}/{n}": v for n, v in tactile.items()})
+        values[H5_QPOS_KEY] = qpos
+        values[H5_ACTION_KEY] = action
+        values[H5_GRIPPER_KEY] = np.asarray(bool(gripper_closed))
         if set(values) != set(self._streams):
             raise ValueError(
                 f"step {self._length}: expected streams {sorted(self._streams)}, got {sorted(values)}"

@@ -1,25 +1,35 @@
-"""Tactile encoders; importing this package registers them."""
+"""Tactile encoders, one module each.
 
-from . import resnet, sarl, sparsh, t3, unit
-from .resnet import ResNetConfig, ResNetEncoder
-from .sarl import SARLEncoder
-from .sparsh import SparshConfig, SparshEncoder
-from .t3 import T3Config, T3Encoder
-from .unit import UniTConfig, UniTEncoder
+Nothing is imported with the package: the registry imports an encoder's module when the encoder
+is first built, and the names below load their module on first access (PEP 562).
+"""
 
-__all__ = [
-    "ResNetConfig",
-    "ResNetEncoder",
-    "SARLEncoder",
-    "SparshConfig",
-    "SparshEncoder",
-    "T3Config",
-    "T3Encoder",
-    "UniTConfig",
-    "UniTEncoder",
-    "resnet",
-    "sarl",
-    "sparsh",
-    "t3",
-    "unit",
-]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+# Public name -> its module.
+_LAZY_ATTRS = {
+    "ResNetConfig": "resnet",
+    "ResNetEncoder": "resnet",
+    "SARLEncoder": "sarl",
+    "SparshConfig": "sparsh",
+    "SparshEncoder": "sparsh",
+    "T3Config": "t3",
+    "T3Encoder": "t3",
+    "UniTConfig": "unit",
+    "UniTEncoder": "unit",
+}
+_SUBMODULES = ("resnet", "sarl", "sparsh", "t3", "unit")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _SUBMODULES:
+        return importlib.import_module(f".{name}", __name__)
+    if name in _LAZY_ATTRS:
+        return getattr(importlib.import_module(f".{_LAZY_ATTRS[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = sorted([*_LAZY_ATTRS, *_SUBMODULES])

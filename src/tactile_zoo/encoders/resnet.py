@@ -16,13 +16,11 @@ import torch
 from timm.layers import freeze_batch_norm_2d
 from torch import nn
 
+from ..constants import IMAGENET_MEAN, IMAGENET_STD
 from ..hub import PretrainedMixin, StateDict, WeightSource
 from ..protocols import InputSpec
 from ..registry import register_encoder
 from ..validation import check_images
-
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 
 # Output stride of every torchvision-style ResNet: conv1 (2) * maxpool (2) * layers 2-4 (2 each).
 RESNET_STRIDE = 32

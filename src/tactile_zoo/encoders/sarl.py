@@ -2,13 +2,13 @@
 
 SARL (Khurana et al., 2025) trains a torchvision ResNet-18 with BYOL plus three spatial losses
 (saliency alignment, patch-prototype distribution alignment, region affinity matching); the
-objective lives in :mod:`tactile_zoo.pretrain`. Here is the encoder those losses train and the
-policy consumes: timm ``resnet18`` (same key names as torchvision without ``fc``) with real,
+objective is the ``sarl`` training task (:mod:`tactile_zoo.training.sarl`). Here is the encoder
+those losses train and the policy consumes: timm ``resnet18`` (same key names as torchvision without ``fc``) with real,
 trainable BatchNorm, inputs at 224 x 224 normalised with mean = std = 0.5 (values in
 ``[-1, 1]``), tokens = the layer4 map flattened, ``(B, 7 * 7, 512)`` at 224.
 
-There are no released weights: pretrain it (``tactile-zoo pretrain``) and pass the result as
-``checkpoint=``. Upstream's Lightning checkpoint layout is accepted too: ``online_encoder.*`` is
+There are no released weights: pretrain it (``tactile-zoo train`` with ``task: sarl``) and pass the
+result as ``checkpoint=``. Upstream's Lightning checkpoint layout is accepted too: ``online_encoder.*`` is
 the encoder; the target network, BYOL heads and PPDA prototypes are dropped by name.
 """
 
@@ -70,8 +70,8 @@ class SARLEncoder(ResNetEncoder):
 
 
 SARL_WEIGHTS_HINT = (
-    "SARL publishes no weights; pretrain it on your tactile frames (tactile_zoo.pretrain, "
-    "'tactile-zoo pretrain') and pass checkpoint=<saved folder> (or an upstream SARL .ckpt)."
+    "SARL publishes no weights; pretrain it on your tactile frames ('tactile-zoo train CONFIG' "
+    "with 'task: sarl') and pass checkpoint=<run>/export (or an upstream SARL .ckpt)."
 )
 
 

@@ -18,7 +18,13 @@ from .base import FusionBase, TokenJoiner
 
 @dataclass
 class ConcatConfig:
-    """Arguments of :class:`ConcatFusion` (all set by :func:`tactile_zoo.build`)."""
+    """Arguments of :class:`ConcatFusion` (all set by :func:`tactile_zoo.build`).
+
+    Attributes:
+        dim: Policy token width ``D`` (ACT's ``dim_model``); tactile tokens are projected to it.
+        tactile_dim: Width ``Dt`` of the tactile encoder's tokens.
+        num_tactile_sensors: Sensors whose tokens are joined (one modality embedding each).
+    """
 
     dim: int = 512
     tactile_dim: int = 512
