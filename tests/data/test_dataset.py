@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,11 @@ LENGTHS = (30, 34)
 NUM_BG = 8
 
 
+def _tt(spec: InputSpec, num_background_frames: int = NUM_BG) -> functools.partial:
+    """The dataset's tactile transform: a factory ``colour order -> pipeline``."""
+    return functools.partial(for_encoder, spec, num_background_frames=num_background_frames)
+
+
 @pytest.fixture(scope="module")
 def episodes_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("episodes")
@@ -51,7 +57,7 @@ def episodes_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_window_keys_shapes_and_dtypes(episodes_dir: Path) -> None:
-    ds = EpisodeDataset(episodes_dir, encoder=SINGLE, chunk_size=5, num_background_frames=NUM_BG)
+    ds = EpisodeDataset(episodes_dir, tactile_transform=_tt(SINGLE), chunk_size=5)
     assert len(ds) == sum(LENGTHS) and ds.num_episodes == 2
     item = ds[3]
     assert set(item) == {
@@ -124,7 +130,7 @@ def test_collated_batches_have_the_policy_shapes(
     key = (str(episodes_dir), chunk)
     if key not in _DATASETS:
         _DATASETS[key] = EpisodeDataset(
-            episodes_dir, encoder=STACKED, chunk_size=chunk, num_background_frames=NUM_BG
+            episodes_dir, tactile_transform=_tt(STACKED), chunk_size=chunk
         )
     ds = _DATASETS[key]
     items = [ds[(start + i) % len(ds)] for i in range(batch)]
@@ -145,7 +151,7 @@ def test_vision_only_dataset_has_no_tactile_keys(episodes_dir: Path) -> None:
 
 
 def test_tactile_pipeline_uses_background_of_first_frames(episodes_dir: Path) -> None:
-    ds = EpisodeDataset(episodes_dir, encoder=SINGLE, chunk_size=2, num_background_frames=NUM_BG)
+    ds = EpisodeDataset(episodes_dir, tactile_transform=_tt(SINGLE), chunk_size=2)
     ep = read_episode(ds.paths[1])
     frames = ep.tactile["right"]
     pipe = for_encoder(SINGLE, color_order="BGR", num_background_frames=NUM_BG)
@@ -164,7 +170,7 @@ def test_tactile_pipeline_uses_background_of_first_frames(episodes_dir: Path) ->
 
 
 def test_stacked_encoder_frames_t_and_t_minus_stride_clipped_at_start(episodes_dir: Path) -> None:
-    ds = EpisodeDataset(episodes_dir, encoder=STACKED, chunk_size=2, num_background_frames=NUM_BG)
+    ds = EpisodeDataset(episodes_dir, tactile_transform=_tt(STACKED), chunk_size=2)
     frames = read_episode(ds.paths[0]).tactile["left"]
     pipe = for_encoder(STACKED, color_order="BGR", num_background_frames=NUM_BG)
     bg = pipe.estimate_background(frames)
@@ -180,7 +186,9 @@ def test_stacked_encoder_frames_t_and_t_minus_stride_clipped_at_start(episodes_d
 
 
 def test_encoder_without_background_sees_raw_frames(episodes_dir: Path) -> None:
-    ds = EpisodeDataset(episodes_dir, encoder=RAW, chunk_size=2, tactile_sensors=["left"])
+    ds = EpisodeDataset(
+        episodes_dir, tactile_transform=_tt(RAW, 50), chunk_size=2, tactile_sensors=["left"]
+    )
     frames = read_episode(ds.paths[0]).tactile["left"]
     assert ds.background(0, "left") is None
     torch.testing.assert_close(
@@ -204,7 +212,7 @@ def test_stats_are_per_dimension_mean_and_std(episodes_dir: Path) -> None:
 
 
 def test_dataloader_workers_open_their_own_files(episodes_dir: Path) -> None:
-    ds = EpisodeDataset(episodes_dir, encoder=SINGLE, chunk_size=3, num_background_frames=NUM_BG)
+    ds = EpisodeDataset(episodes_dir, tactile_transform=_tt(SINGLE), chunk_size=3)
     ds[0]  # the parent opens a handle first: workers must not reuse it
     loader = DataLoader(ds, batch_size=8, num_workers=2, shuffle=False)
     batches = list(loader)
@@ -220,7 +228,7 @@ def test_dataloader_workers_open_their_own_files(episodes_dir: Path) -> None:
 def test_gripper_gated_sampler_pairs_index_the_dataset(episodes_dir: Path) -> None:
     ds = EpisodeDataset(episodes_dir, chunk_size=1)
     sampler = GripperGatedSampler(ds.gripper_masks(), 20, closed_fraction=1.0, seed=0)
-    items = [ds[pair] for pair in sampler]
+    items = [ds[pair] for step in range(3) for pair in sampler.indices(step)]
     assert all(bool(i["observation.gripper_closed"]) for i in items)
 
 
@@ -262,9 +270,13 @@ def test_bad_arguments_raise_clear_errors(episodes_dir: Path, tmp_path: Path) ->
     with pytest.raises(ValueError, match="lacks streams"):
         EpisodeDataset(episodes_dir, chunk_size=2, cameras=["top"])
     with pytest.raises(ValueError, match="lacks streams"):
-        EpisodeDataset(episodes_dir, encoder=SINGLE, chunk_size=2, tactile_sensors=["thumb"])
-    with pytest.raises(TypeError, match="TactileEncoder or InputSpec"):
-        EpisodeDataset(episodes_dir, encoder="resnet18", chunk_size=2)  # type: ignore[arg-type]
+        EpisodeDataset(
+            episodes_dir, tactile_transform=_tt(SINGLE), chunk_size=2, tactile_sensors=["thumb"]
+        )
+    with pytest.raises(TypeError, match="tactile_transform"):
+        EpisodeDataset(episodes_dir, tactile_transform="resnet18", chunk_size=2)
+    with pytest.raises(ValueError, match="color_order='BGR'"):
+        EpisodeDataset(episodes_dir, tactile_transform=for_encoder(SINGLE, color_order="RGB"))
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no episode files"):
         EpisodeDataset(tmp_path / "empty", chunk_size=2)
@@ -274,3 +286,17 @@ def test_bad_arguments_raise_clear_errors(episodes_dir: Path, tmp_path: Path) ->
     )
     with pytest.raises(ValueError, match="one frame size per stream"):
         EpisodeDataset([episode_path(episodes_dir, 0), tmp_path / "other.hdf5"], chunk_size=2)
+
+
+def test_in_memory_episodes_serve_the_same_items_as_their_files(episodes_dir: Path) -> None:
+    paths = sorted(episodes_dir.glob("*.hdf5"))
+    from_files = EpisodeDataset(paths, tactile_transform=_tt(STACKED), chunk_size=4)
+    in_memory = EpisodeDataset(
+        [read_episode(p) for p in paths], tactile_transform=_tt(STACKED), chunk_size=4
+    )
+    assert len(in_memory) == len(from_files) and in_memory.tasks == from_files.tasks
+    for index in (0, 5, len(from_files) - 1, (1, 3)):
+        a, b = from_files[index], in_memory[index]
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    tactile_only = EpisodeDataset(paths, cameras=(), tactile_transform=_tt(SINGLE))
+    assert not any(k.startswith("observation.images.") for k in tactile_only[0])

@@ -1,10 +1,13 @@
-"""Training windows over episode files, with each tactile stream already model-ready.
+"""The one dataset of demonstrations: training windows and frames, each tactile stream model-ready.
 
-:class:`EpisodeDataset` serves, for every step ``t`` of every episode, the observation at ``t``
-and the action chunk ``t .. t + chunk_size - 1`` under LeRobot's key names. Tactile frames go
-through the encoder's own pipeline (:func:`tactile_zoo.transforms.for_encoder`): the background
-is the mean of the episode's first ``num_background_frames`` (blank) frames, estimated once per
-episode and sensor; encoders that stack frames (Sparsh) get ``[t, max(t - frame_stride, 0)]``.
+:class:`EpisodeDataset` serves, for every step ``t`` of every episode (HDF5 files or in-memory
+:class:`~tactile_zoo.data.Episode` objects), the observation at ``t`` and the action chunk
+``t .. t + chunk_size - 1`` under LeRobot's key names; ACT training, CLIP pretraining and
+tactile-encoder pretraining all read it. Tactile frames go through the encoder's own pipeline
+(``tactile_transform``, e.g. ``functools.partial(tactile_zoo.transforms.for_encoder, encoder)``):
+the background is the mean of the episode's first ``num_background_frames`` (blank) frames,
+estimated once per episode and sensor; encoders that stack frames (Sparsh) get
+``[t, max(t - frame_stride, 0)]``.
 
 On the robot, the same pipeline object runs live::
 
@@ -21,7 +24,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,38 +33,65 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from ..observation import CAMERA_PREFIX, STATE_KEY, TACTILE_PREFIX
-from ..observation import GRIPPER_KEY as GRIPPER_CLOSED_KEY
-from ..protocols import InputSpec, TactileEncoder
-from .hdf5 import (
+from ..constants import (
     ACTION_KEY,
-    GRIPPER_KEY,
-    IMAGES_GROUP,
-    QPOS_KEY,
-    TACTILE_GROUP,
-    EpisodeInfo,
-    list_episodes,
-    read_episode_info,
+    ACTION_PAD_KEY,
+    CAMERA_PREFIX,
+    EPISODE_INDEX_KEY,
+    FRAME_INDEX_KEY,
+    GRIPPER_CLOSED_KEY,
+    H5_ACTION_KEY,
+    H5_GRIPPER_KEY,
+    H5_IMAGES_GROUP,
+    H5_QPOS_KEY,
+    H5_TACTILE_GROUP,
+    STATE_KEY,
+    TACTILE_PREFIX,
 )
+from .episode import Episode
+from .hdf5 import EpisodeInfo, list_episodes, read_episode_info
 
 logger = logging.getLogger(__name__)
 
 Stats = dict[str, dict[str, torch.Tensor]]
 
 
-def _resolve_paths(root_or_paths: str | Path | Sequence[str | Path]) -> list[Path]:
-    if isinstance(root_or_paths, str | Path):
-        root = Path(root_or_paths)
-        paths = list_episodes(root) if root.is_dir() else [root]
+EpisodeSource = str | Path | Episode
+#: A tactile pipeline (``tactile_zoo.transforms.TactilePipeline``) or a factory
+#: ``colour order -> pipeline`` such as ``partial(for_encoder, encoder)``.
+TactileTransform = Any
+
+
+def _resolve(source: EpisodeSource | Sequence[EpisodeSource]) -> list[Path | Episode]:
+    if isinstance(source, str | Path):
+        root = Path(source)
+        items: list[Path | Episode] = list(list_episodes(root)) if root.is_dir() else [root]
+    elif isinstance(source, Episode):
+        items = [source]
     else:
-        paths = [Path(p) for p in root_or_paths]
-    if not paths:
-        raise ValueError(f"no episode files (*.hdf5) in {root_or_paths}")
-    return paths
+        items = [s if isinstance(s, Episode) else Path(s) for s in source]
+    if not items:
+        raise ValueError(f"no episode files (*.hdf5) in {source}")
+    return items
+
+
+def _memory_info(index: int, ep: Episode) -> EpisodeInfo:
+    return EpisodeInfo(
+        path=Path(f"<in-memory episode {index}>"),
+        num_frames=len(ep),
+        fps=ep.fps,
+        task=ep.task,
+        cameras={k: tuple(v.shape[1:]) for k, v in ep.images.items()},
+        tactile={k: tuple(v.shape[1:]) for k, v in ep.tactile.items()},
+        state_dim=ep.state_dim,
+        action_dim=ep.action_dim,
+        sensor_serials=dict(ep.sensor_serials),
+        tactile_color_order=ep.tactile_color_order,
+    )
 
 
 class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
-    """Windows ``(observation at t, actions t .. t+k-1, action_is_pad)`` over episode files.
+    """Windows ``(observation at t, actions t .. t+k-1, action_is_pad)`` over episodes.
 
     Item ``i`` is step ``t`` of episode ``e`` (episodes in the given order, steps in time order);
     ``dataset[(e, t)]`` addresses it directly, which is what
@@ -69,7 +99,7 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
 
     - ``observation.images.<camera>``: ``(3, H, W)`` float32 RGB in ``[0, 1]``;
     - ``observation.tactile.<sensor>``: ``(C, H', W')`` float32, the encoder's model input
-      (only with an ``encoder``);
+      (only with a ``tactile_transform``);
     - ``observation.state``: ``(state_dim,)`` float32;
     - ``observation.gripper_closed``: ``()`` bool;
     - ``action``: ``(chunk_size, action_dim)`` float32; steps past the episode end repeat the
@@ -82,74 +112,87 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
     and gripper arrays (a few kB per episode) are loaded up front for :meth:`stats`.
 
     Args:
-        root_or_paths: A folder of ``*.hdf5`` episodes, one file, or a list of files.
-        encoder: The tactile encoder (or its :class:`InputSpec`) whose preprocessing the tactile
-            streams get; ``None`` serves a vision-only dataset without tactile keys.
+        episodes: A folder of ``*.hdf5`` episodes, one file, an :class:`Episode`, or a list of
+            files and/or :class:`Episode` objects.
         chunk_size: Actions per window ``k``.
-        cameras: Cameras to serve (default: all of the first episode's).
+        tactile_transform: The tactile preprocessing: a pipeline built for the episodes' colour
+            order, or a factory ``colour order -> pipeline`` (e.g. ``partial(for_encoder,
+            encoder, num_background_frames=50)``); ``None`` serves no tactile keys.
+        cameras: Cameras to serve (default: all of the first episode's; ``()`` for none).
         tactile_sensors: Tactile sensors to serve (default: all of the first episode's).
-        num_background_frames: Blank frames at each episode start averaged into the background
-            (the study: 50); fewer are used if an episode is shorter.
     """
 
     def __init__(
         self,
-        root_or_paths: str | Path | Sequence[str | Path],
+        episodes: EpisodeSource | Sequence[EpisodeSource],
         *,
-        encoder: TactileEncoder | InputSpec | None = None,
-        chunk_size: int,
+        chunk_size: int = 1,
+        tactile_transform: TactileTransform | Callable[[str], Any] | None = None,
         cameras: Sequence[str] | None = None,
         tactile_sensors: Sequence[str] | None = None,
-        num_background_frames: int = 50,
     ) -> None:
         if not isinstance(chunk_size, int) or isinstance(chunk_size, bool) or chunk_size <= 0:
             raise ValueError(f"chunk_size must be a positive int, got {chunk_size!r}")
-        if num_background_frames <= 0:
-            raise ValueError(f"num_background_frames must be positive, got {num_background_frames}")
-        self.paths = _resolve_paths(root_or_paths)
-        self.infos: list[EpisodeInfo] = [read_episode_info(p) for p in self.paths]
+        self._items = _resolve(episodes)
+        self.infos: list[EpisodeInfo] = [
+            _memory_info(i, it) if isinstance(it, Episode) else read_episode_info(it)
+            for i, it in enumerate(self._items)
+        ]
+        self.paths = [info.path for info in self.infos]
         self.chunk_size = chunk_size
-        self.num_background_frames = num_background_frames
         first = self.infos[0]
         self.cameras = tuple(cameras) if cameras is not None else tuple(first.cameras)
-        if not self.cameras:
-            raise ValueError(f"{first.path} has no camera streams; ACT needs at least one camera")
-        self.spec: InputSpec | None = None
-        self.tactile_sensors: tuple[str, ...] = ()
-        if encoder is not None:
-            self.spec = (
-                encoder if isinstance(encoder, InputSpec) else getattr(encoder, "input_spec", None)
+        if cameras is None and not self.cameras:
+            raise ValueError(
+                f"{first.path} has no camera streams; pass cameras=() to serve tactile data only"
             )
-            if not isinstance(self.spec, InputSpec):
-                raise TypeError(
-                    f"encoder: expected a TactileEncoder or InputSpec, got {type(encoder).__name__}"
-                )
+        self.tactile_sensors: tuple[str, ...] = ()
+        self.pipeline: Any = None
+        if tactile_transform is not None:
             self.tactile_sensors = (
                 tuple(tactile_sensors) if tactile_sensors is not None else tuple(first.tactile)
             )
             if not self.tactile_sensors:
-                raise ValueError(f"{first.path} has no tactile streams for encoder {encoder!r}")
+                raise ValueError(f"{first.path} has no tactile streams to transform")
         self._check_consistent()
-        self.pipeline = None
-        if self.spec is not None:
-            from ..transforms import for_encoder
-
-            self.pipeline = for_encoder(
-                self.spec,
-                color_order=first.tactile_color_order,
-                num_background_frames=num_background_frames,
+        if tactile_transform is not None:
+            if not (hasattr(tactile_transform, "process_at") or callable(tactile_transform)):
+                raise TypeError(
+                    "tactile_transform: expected a TactilePipeline or a factory colour order -> "
+                    f"pipeline such as partial(for_encoder, encoder), got "
+                    f"{type(tactile_transform).__name__}"
+                )
+            order = first.tactile_color_order
+            pipeline = (
+                tactile_transform
+                if hasattr(tactile_transform, "process_at")
+                else tactile_transform(color_order=order)
             )
+            if getattr(pipeline, "color_order", order) != order:
+                raise ValueError(
+                    f"tactile_transform expects {pipeline.color_order} frames but the episodes' "
+                    f"tactile frames are {order}; build it with color_order={order!r}"
+                )
+            self.pipeline = pipeline
+        self.num_background_frames = (
+            int(self.pipeline.num_background_frames) if self.pipeline is not None else 0
+        )
         self.state_dim = first.state_dim
         self.action_dim = first.action_dim
         self.fps = first.fps
+        self.tasks = [info.task for info in self.infos]
         self._qpos: list[np.ndarray] = []
         self._action: list[np.ndarray] = []
         self._gripper: list[np.ndarray] = []
-        for path in self.paths:
-            with h5py.File(path, "r") as f:
-                self._qpos.append(f[QPOS_KEY][()].astype(np.float32, copy=False))
-                self._action.append(f[ACTION_KEY][()].astype(np.float32, copy=False))
-                self._gripper.append(f[GRIPPER_KEY][()].astype(bool, copy=False))
+        for item in self._items:
+            if isinstance(item, Episode):
+                arrays = (item.qpos, item.action, item.gripper_closed)
+            else:
+                with h5py.File(item, "r") as f:
+                    arrays = tuple(f[k][()] for k in (H5_QPOS_KEY, H5_ACTION_KEY, H5_GRIPPER_KEY))
+            self._qpos.append(np.asarray(arrays[0], dtype=np.float32))
+            self._action.append(np.asarray(arrays[1], dtype=np.float32))
+            self._gripper.append(np.asarray(arrays[2], dtype=bool))
         self.episode_lengths = np.array([i.num_frames for i in self.infos], dtype=np.int64)
         self._starts = np.concatenate([[0], np.cumsum(self.episode_lengths)])
         self._files: dict[int, h5py.File] = {}
@@ -196,7 +239,7 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
 
     @property
     def num_episodes(self) -> int:
-        return len(self.paths)
+        return len(self.infos)
 
     def __len__(self) -> int:
         return int(self._starts[-1])
@@ -221,7 +264,7 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
         "std": (A,)}}`` as float32 tensors, the format ``ACTPolicy.set_normalization`` takes.
         """
         out: Stats = {}
-        for key, arrays in ((STATE_KEY, self._qpos), ("action", self._action)):
+        for key, arrays in ((STATE_KEY, self._qpos), (ACTION_KEY, self._action)):
             data = np.concatenate(arrays).astype(np.float64)
             out[key] = {
                 "mean": torch.from_numpy(data.mean(0).astype(np.float32)),
@@ -231,15 +274,19 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
 
     # ------------------------------------------------------------------ lazy file access
 
-    def _file(self, ep: int) -> h5py.File:
+    def _streams(self, ep: int, group: str) -> Any:
+        """Episode ``ep``'s camera (``"images"``) or tactile streams, indexable by name."""
+        item = self._items[ep]
+        if isinstance(item, Episode):
+            return item.images if group == "images" else item.tactile
         if self._pid != os.getpid():
             # A forked DataLoader worker must not share the parent's HDF5 handles.
             self._files = {}
             self._pid = os.getpid()
         f = self._files.get(ep)
         if f is None:
-            f = self._files[ep] = h5py.File(self.paths[ep], "r")
-        return f
+            f = self._files[ep] = h5py.File(item, "r")
+        return f[H5_IMAGES_GROUP if group == "images" else H5_TACTILE_GROUP]
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
@@ -264,8 +311,8 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
         The mean of the episode's first ``num_background_frames`` frames, computed once per
         process and cached (``H * W * 12`` bytes per episode and sensor).
         """
-        assert self.pipeline is not None and self.spec is not None
-        if not self.spec.needs_background:
+        assert self.pipeline is not None
+        if not self.pipeline.needs_background:
             return None
         key = (episode_index, sensor)
         bg = self._backgrounds.get(key)
@@ -278,7 +325,7 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
                     self.paths[episode_index],
                     n,
                 )
-            frames = self._file(episode_index)[TACTILE_GROUP][sensor][:n]
+            frames = self._streams(episode_index, "tactile")[sensor][:n]
             bg = torch.as_tensor(self.pipeline.estimate_background(frames))
             self._backgrounds[key] = bg
         return bg
@@ -295,7 +342,6 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
                 )
         else:
             ep, t = self.locate(int(index))
-        f = self._file(ep)
         k, length = self.chunk_size, int(self.episode_lengths[ep])
         stop = min(t + k, length)
         action = np.empty((k, self.action_dim), dtype=np.float32)
@@ -305,19 +351,18 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
         is_pad[stop - t :] = True
         item: dict[str, torch.Tensor] = {}
         for cam in self.cameras:
-            frame = torch.from_numpy(f[IMAGES_GROUP][cam][t])
+            frame = torch.from_numpy(np.ascontiguousarray(self._streams(ep, "images")[cam][t]))
             item[CAMERA_PREFIX + cam] = frame.permute(2, 0, 1).float().div_(255.0)
         if self.pipeline is not None:
             with torch.no_grad():
+                streams = self._streams(ep, "tactile")
                 for s in self.tactile_sensors:
-                    x = self.pipeline.process_at(
-                        f[TACTILE_GROUP][s], [t], background=self.background(ep, s)
-                    )
+                    x = self.pipeline.process_at(streams[s], [t], background=self.background(ep, s))
                     item[TACTILE_PREFIX + s] = x[0]
         item[STATE_KEY] = torch.from_numpy(self._qpos[ep][t].copy())
         item[GRIPPER_CLOSED_KEY] = torch.tensor(bool(self._gripper[ep][t]))
-        item["action"] = torch.from_numpy(action)
-        item["action_is_pad"] = torch.from_numpy(is_pad)
-        item["episode_index"] = torch.tensor(ep, dtype=torch.int64)
-        item["frame_index"] = torch.tensor(t, dtype=torch.int64)
+        item[ACTION_KEY] = torch.from_numpy(action)
+        item[ACTION_PAD_KEY] = torch.from_numpy(is_pad)
+        item[EPISODE_INDEX_KEY] = torch.tensor(ep, dtype=torch.int64)
+        item[FRAME_INDEX_KEY] = torch.tensor(t, dtype=torch.int64)
         return item

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tactile_zoo.sampling import ClipRSampler, ClipTSampler, stratified_min_gap
+from tactile_zoo.data.samplers import ClipRSampler, ClipTSampler, stratified_min_gap
 
 
 def _half(n: int) -> int:
@@ -60,17 +60,9 @@ def test_clip_r_properties(case, seed: int, step: int) -> None:
         assert 0 <= t < len(masks[e])
         if c:
             assert masks[e][t]
-    # Deterministic under the seed; the shards of two ranks make up the global batch.
+    # Deterministic under the seed; indices() is the batch's pairs (what the runtime shards).
     again = ClipRSampler(masks, tasks, batch_size=n, seed=seed).global_batch(step)
-    assert batch.pairs() == again.pairs()
-    if n % 2 == 0:
-        shards = [
-            ClipRSampler(masks, tasks, batch_size=n, seed=seed, rank=r, world_size=2).local_batch(
-                step
-            )
-            for r in range(2)
-        ]
-        assert shards[0].pairs() + shards[1].pairs() == batch.pairs()
+    assert batch.pairs() == again.pairs() == sampler.indices(step)
 
 
 @st.composite
@@ -193,17 +185,14 @@ def test_paper_sizes_and_the_length_check() -> None:
         ClipRSampler(masks[:-1], r_tasks[:-1])
 
 
-def test_iteration_resume_and_validation() -> None:
+def test_determinism_and_validation() -> None:
     masks = [np.r_[np.zeros(5, bool), np.ones(5, bool)] for _ in range(4)]
     tasks = ["a", "a", "b", "b"]
-    sampler = ClipRSampler(masks, tasks, batch_size=4, num_batches=5, world_size=2, rank=1)
-    batches = list(sampler)
-    assert len(batches) == len(sampler) == 5 and all(len(b) == 2 for b in batches)
-    resumed = ClipRSampler(masks, tasks, batch_size=4, num_batches=2, world_size=2, rank=1)
-    resumed.load_state_dict({"start_step": 3, "seed": 0})
-    assert list(resumed) == batches[3:]
-    with pytest.raises(ValueError, match="divisible by the world_size"):
-        ClipRSampler(masks, tasks, batch_size=3, world_size=2)
+    sampler = ClipRSampler(masks, tasks, batch_size=4)
+    assert [sampler.indices(s) for s in range(5)] == [
+        ClipRSampler(masks, tasks, batch_size=4).indices(s) for s in range(5)
+    ]
+    assert sampler.indices(0) != sampler.indices(1)
     with pytest.raises(ValueError, match="one task label per episode"):
         ClipRSampler(masks, tasks[:3], batch_size=2)
     with pytest.raises(ValueError, match="at least the number of tasks"):
@@ -212,5 +201,5 @@ def test_iteration_resume_and_validation() -> None:
         ClipRSampler([np.zeros(4, dtype=np.float32)], ["a"], batch_size=1)
     with pytest.raises(ValueError, match="closed-gripper"):
         ClipRSampler([np.zeros(4, bool)] * 2, ["a", "a"], batch_size=2)
-    with pytest.raises(TypeError, match="endless"):
-        len(ClipRSampler(masks, tasks, batch_size=2))
+    with pytest.raises(ValueError, match="batch_size"):
+        ClipRSampler(masks, tasks, batch_size=0)
