@@ -1,4 +1,4 @@
-"""The ``tactile-zoo`` command line: ``list``, ``info NAME``, ``demo``."""
+"""The ``tactile-zoo`` command line: ``list``, ``info NAME``, ``demo``, ``train CONFIG``."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import logging
 import sys
 from collections.abc import Sequence
 from dataclasses import asdict, is_dataclass
+from typing import Any
 
 import torch
 
@@ -92,83 +93,51 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Task name (``task:`` in a training config) -> ``module:class`` of its TrainingTask.
+TASKS: dict[str, str] = {
+    "act": "tactile_zoo.training.act:ACTTask",
+    "clip_r": "tactile_zoo.training.clip:CLIPRTask",
+    "clip_t": "tactile_zoo.training.clip:CLIPTTask",
+    "sarl": "tactile_zoo.training.sarl:SARLTask",
+    "unit": "tactile_zoo.training.unit:UniTTask",
+    "sparsh": "tactile_zoo.training.dino:DINOTask",
+}
+
+
+def task_class(name: object) -> type:
+    """The :class:`~tactile_zoo.training.TrainingTask` subclass of a task name."""
+    import importlib
+
+    if not isinstance(name, str) or name not in TASKS:
+        raise ValueError(f"training config: 'task' must be one of {', '.join(TASKS)}, got {name!r}")
+    module, cls = TASKS[name].split(":")
+    return getattr(importlib.import_module(module), cls)
+
+
+def train_from_config(values: dict[str, object], overrides: Sequence[str] = ()) -> object:
+    """Run a training config mapping (``task`` + runtime + task fields); returns the FitResult."""
+    from .training import fit
+    from .training.config import apply_overrides, split_config
+
+    values = apply_overrides(values, overrides)
+    cls = task_class(values.pop("task", None))
+    run, task_config = split_config(values, cls.config_class)
+    return fit(cls(task_config), run)
+
+
 def cmd_train(args: argparse.Namespace) -> int:
-    import dataclasses
+    from .training.config import read_mapping_file
 
-    from .act.train import TrainConfig, train
-
-    config = TrainConfig.from_file(args.config)
-    if args.resume:
-        config = dataclasses.replace(config, resume=True)
-    result = train(config)
-    if result.rank == 0 and result.losses:
+    result = train_from_config(read_mapping_file(args.config), args.set or ())
+    r: Any = result
+    if r.rank == 0:
+        val = [m for _, m in sorted(r.validation.items())]
+        summary = f"loss {r.losses[0]:.5f} -> {r.losses[-1]:.5f}" if r.losses else "no steps"
         _write(
-            f"trained steps {result.start_step + 1}..{result.steps}: loss "
-            f"{result.losses[0]:.5f} -> {result.losses[-1]:.5f}"
-            + (
-                f", val_loss {result.val_losses[max(result.val_losses)]:.5f}"
-                if result.val_losses
-                else ""
-            )
-            + f"; policy saved to {result.policy_dir}\n"
+            f"trained steps {r.start_step + 1}..{r.steps}: {summary}"
+            + "".join(f", {k} {v:.5f}" for k, v in (val[-1] if val else {}).items())
+            + f"; exported to {r.export_dir}\n"
         )
-    return 0
-
-
-def cmd_pretrain_clip(args: argparse.Namespace) -> int:
-    import dataclasses
-
-    from .fusion.clip import ClipPretrainConfig, pretrain
-
-    config = ClipPretrainConfig.from_file(args.config)
-    if args.output_dir is not None:
-        config = dataclasses.replace(config, output_dir=args.output_dir)
-    out = pretrain(config)
-    _write(f"{config.variant}: wrote {out / 'fusion'} and {out / 'tactile_encoder'}\n")
-    return 0
-
-
-def _json_mapping(text: str | None, flag: str) -> dict[str, object]:
-    if not text:
-        return {}
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{flag}: expected a JSON object, got {text!r} ({err})") from err
-    if not isinstance(value, dict):
-        raise ValueError(f"{flag}: expected a JSON object, got {text!r}")
-    return value
-
-
-def cmd_pretrain(args: argparse.Namespace) -> int:
-    from .pretrain import pretrain
-
-    result = pretrain(
-        args.encoder,
-        args.data,
-        args.out,
-        steps=args.steps,
-        batch_size=args.batch_size,
-        lr=args.lr,
-        closed_fraction=args.closed_fraction,
-        encoder_kwargs=_json_mapping(args.encoder_args, "--encoder-args"),
-        objective_kwargs=_json_mapping(args.objective_args, "--objective-args"),
-        init=args.init,
-        amp=args.amp,
-        seed=args.seed,
-        resume=not args.no_resume,
-        grad_accum=args.grad_accum,
-        checkpoint_every=args.checkpoint_every,
-        num_background_frames=args.num_background_frames,
-    )
-    if result.history:
-        first, last = result.history[0]["loss"], result.history[-1]["loss"]
-        _write(
-            f"{args.encoder}: steps {result.resumed_from + 1}..{int(result.history[-1]['step'])}, "
-            f"loss {first:.5f} -> {last:.5f}; encoder saved to {result.out_dir}\n"
-        )
-    else:
-        _write(f"{args.encoder}: already trained for {args.steps} steps in {result.out_dir}\n")
     return 0
 
 
@@ -187,50 +156,19 @@ def make_parser() -> argparse.ArgumentParser:
         "--act-steps", type=int, default=150, help="ACT training steps (0 skips the ACT part)"
     )
     demo.set_defaults(func=cmd_demo)
-    train = sub.add_parser("train", help="train an ACT policy on episode files (torchrun for DDP)")
-    train.add_argument("--config", required=True, help="TrainConfig as a .yaml/.yml/.json file")
+    train = sub.add_parser(
+        "train",
+        help="run a training config: act, clip_r, clip_t, sarl, unit or sparsh (torchrun for "
+        "DDP); the same command on the same output_dir resumes",
+    )
+    train.add_argument("config", help="a .yaml/.yml/.json file naming its task (task: act)")
     train.add_argument(
-        "--resume", action="store_true", help="continue from output_dir's latest checkpoint"
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a dotted config key, e.g. --set steps=100 --set policy.chunk_size=60",
     )
     train.set_defaults(func=cmd_train)
-    clip = sub.add_parser(
-        "pretrain-clip", help="CLIP-R / CLIP-T contrastive pretraining (torchrun for DDP)"
-    )
-    clip.add_argument("--config", required=True, help="ClipPretrainConfig as .json/.yaml/.yml")
-    clip.add_argument("--output-dir", help="override the config's output_dir")
-    clip.set_defaults(func=cmd_pretrain_clip)
-    pre = sub.add_parser(
-        "pretrain",
-        help="pretrain (SARL) or adapt (UniT, Sparsh) a tactile encoder on episode files "
-        "(torchrun for DDP)",
-    )
-    pre.add_argument(
-        "--encoder", required=True, help="sarl | unit | sparsh | sparsh_small | sparsh_base"
-    )
-    pre.add_argument("--data", required=True, help="folder of *.hdf5 episodes")
-    pre.add_argument(
-        "--out", required=True, help="output folder (create_encoder(..., checkpoint=OUT))"
-    )
-    pre.add_argument("--steps", type=int, default=1000)
-    pre.add_argument("--batch-size", type=int, default=64, help="(episode, frame) pairs per step")
-    pre.add_argument("--lr", type=float, default=None, help="default: the objective's recipe")
-    pre.add_argument("--closed-fraction", type=float, default=0.95)
-    pre.add_argument(
-        "--init", default=None, help="starting weights (UniT: the released VQGAN .ckpt)"
-    )
-    pre.add_argument(
-        "--encoder-args",
-        default=None,
-        help="JSON encoder overrides, e.g. '{\"img_size\": [224, 224]}'",
-    )
-    pre.add_argument("--objective-args", default=None, help="JSON objective hyper-parameters")
-    pre.add_argument("--amp", choices=("auto", "off", "bf16", "fp16"), default="auto")
-    pre.add_argument("--grad-accum", type=int, default=1)
-    pre.add_argument("--checkpoint-every", type=int, default=100)
-    pre.add_argument("--num-background-frames", type=int, default=50)
-    pre.add_argument("--seed", type=int, default=0)
-    pre.add_argument("--no-resume", action="store_true", help="ignore OUT/train_state/last.pt")
-    pre.set_defaults(func=cmd_pretrain)
     return parser
 
 

@@ -10,34 +10,23 @@ from __future__ import annotations
 import statistics
 import time
 from collections.abc import Callable
-from importlib import resources
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-import cv2
 import numpy as np
 import torch
 
-from .observation import CAMERA_PREFIX, TACTILE_PREFIX, ObservationEncoder
+from .assets import DIGIT_BACKGROUND, load_digit_frame
+from .constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PREFIX
+from .data.synthetic import NUM_JOINTS, SQUEEZE, GraspScript
+from .observation import ObservationEncoder
 from .registry import create_encoder, create_fusion, list_encoders, list_fusions
 from .transforms import for_encoder
 
-DIGIT_BACKGROUND = "tacto_bg_digit_240_320.jpg"
 CAMERAS = ("wrist", "side")
 SENSORS = ("left", "right")
 CAMERA_HW = (240, 320)
-
-
-def asset_path(name: str) -> Path:
-    """Path of a file bundled in ``tactile_zoo/assets``."""
-    return Path(str(resources.files("tactile_zoo") / "assets" / name))
-
-
-def load_digit_frame() -> np.ndarray:
-    """The bundled real DIGIT frame as uint8 ``(320, 240, 3)`` BGR (portrait, as digit-interface returns)."""
-    frame = cv2.imread(str(asset_path(DIGIT_BACKGROUND)), cv2.IMREAD_COLOR)
-    if frame is None:
-        raise FileNotFoundError(f"bundled DIGIT frame missing: {asset_path(DIGIT_BACKGROUND)}")
-    return frame
 
 
 def count_parameters(module: torch.nn.Module, trainable_only: bool = False) -> int:
@@ -104,7 +93,7 @@ def encoder_fusion_table(
         tactile = for_encoder(encoder, color_order="BGR")(frame, background=frame)
         obs = dict(cameras)
         obs.update({TACTILE_PREFIX + s: tactile for s in SENSORS})
-        obs["observation.gripper_closed"] = torch.ones(1, dtype=torch.bool)
+        obs[GRIPPER_CLOSED_KEY] = torch.ones(1, dtype=torch.bool)
         with torch.inference_mode():
             tactile_tokens = tuple(encoder(tactile).shape)
         for fusion_name in list_fusions(fusions):
@@ -155,8 +144,10 @@ def act_demo(write: Callable[[str], None], *, steps: int = 150, num_episodes: in
     """
     import tempfile
 
-    from .act import ACTPolicy, TrainConfig, train
-    from .data.synthetic import grasp_script, make_synthetic_episodes, replay_closed_loop
+    from .act import ACTPolicy
+    from .data.synthetic import grasp_script, make_synthetic_episodes
+    from .training import RunConfig, fit
+    from .training.act import ACTTask, ACTTaskConfig
 
     num_blank = 10
     scene = {
@@ -183,27 +174,31 @@ def act_demo(write: Callable[[str], None], *, steps: int = 150, num_episodes: in
     with tempfile.TemporaryDirectory(prefix="tactile_zoo_act_demo_") as tmp:
         root = Path(tmp)
         make_synthetic_episodes(root / "episodes", num_episodes, **scene)
-        config = TrainConfig(
-            dataset=str(root / "episodes"),
+        task = ACTTask(
+            ACTTaskConfig(
+                dataset=str(root / "episodes"),
+                encoder="resnet18",
+                fusion="concat",
+                encoder_kwargs={"img_size": [64, 48]},
+                vision_pretrained=False,
+                policy=policy_config,
+                val_episodes=1,
+                val_samples=32,
+                num_background_frames=num_blank,
+            )
+        )
+        run = RunConfig(
             output_dir=str(root / "run"),
-            encoder="resnet18",
-            fusion="concat",
-            encoder_kwargs={"img_size": [64, 48]},
-            vision_pretrained=False,
-            policy=policy_config,
             steps=steps,
             batch_size=8,
-            val_episodes=1,
             val_every=max(1, steps // 3),
-            val_samples=32,
             log_every=max(1, steps // 10),
             checkpoint_every=0,
-            num_background_frames=num_blank,
         )
         start = time.perf_counter()
-        result = train(config)
+        result = fit(task, run)
         train_s = time.perf_counter() - start
-        policy = ACTPolicy.from_pretrained(result.policy_dir)
+        policy = ACTPolicy.from_pretrained(result.export_dir)
         rollout = replay_closed_loop(
             policy, grasp_script(seed=10_000, **scene), num_background_frames=num_blank
         )
@@ -219,12 +214,113 @@ def act_demo(write: Callable[[str], None], *, steps: int = 150, num_episodes: in
         "threads; loss "
         + ", ".join(f"{losses[i]:.3f} (step {i + 1})" for i in marks)
         + "\n  validation L1 on the held-out episode: "
-        + ", ".join(f"{v:.3f} (step {k})" for k, v in sorted(result.val_losses.items()))
+        + ", ".join(f"{v['val_loss']:.3f} (step {k})" for k, v in sorted(result.validation.items()))
         + f"\n  closed loop with temporal ensembling (coeff 0.01) in an unseen episode: mean joint "
         f"error {rollout.joint_error:.3f} rad (standing still: {rollout.hold_error:.3f}), gripper "
         f"command right on {100 * rollout.gripper_agreement:.0f}% of steps; select_action with "
         f"tactile preprocessing {statistics.median(step_ms):.1f} ms median, "
         f"{step_ms[int(0.9 * (len(step_ms) - 1))]:.1f} ms p90 per step\n"
+    )
+
+
+# --------------------------------------------------------------------------- closed-loop replay in the synthetic scene
+
+
+@dataclass
+class RolloutResult:
+    """A closed-loop run of a policy in a :class:`SyntheticScene`.
+
+    Attributes:
+        qpos: ``(T, 8)`` states the policy drove the scene through.
+        actions: ``(T, 8)`` actions it chose.
+        joint_error: Mean absolute joint deviation from the scripted demonstration (rad).
+        hold_error: The same for a policy that never moves (a reference point).
+        gripper_agreement: Fraction of steps whose gripper command matches the script's.
+        step_ms: Per-step latency of tactile preprocessing + ``select_action``, milliseconds.
+    """
+
+    qpos: np.ndarray
+    actions: np.ndarray
+    joint_error: float
+    hold_error: float
+    gripper_agreement: float
+    step_ms: list[float]
+
+
+def replay_closed_loop(
+    policy: Any, script: GraspScript, *, num_background_frames: int, device: str = "cpu"
+) -> RolloutResult:
+    """Run ``policy`` closed-loop in the scene of ``script`` and compare with the script.
+
+    The live path of a robot: one :meth:`TactilePipeline.stream` per sensor gets
+    ``num_background_frames`` blank frames first (the rollout's background), then each step
+    renders the cameras and sensors from the current state, calls ``policy.select_action``
+    (temporal ensembling if the policy has it), moves the joints to the action's targets and
+    the gripper towards its command (rate-limited, as in the data).
+
+    Args:
+        policy: An :class:`~tactile_zoo.act.ACTPolicy` trained on episodes of this kind.
+        script: The demonstration to follow (its first state is the start state).
+        num_background_frames: Blank frames for each tactile stream's background.
+        device: Where the policy runs.
+    """
+    obs_encoder = policy.obs_encoder
+    scene = script.scene
+    missing = [c for c in obs_encoder.cameras if c not in scene.cameras] + [
+        s for s in obs_encoder.tactile_sensors if s not in scene.tactile_sensors
+    ]
+    if missing:
+        raise ValueError(f"the policy reads streams {missing} that the scene does not render")
+    streams = {}
+    if obs_encoder.tactile_encoder is not None:
+        pipeline = for_encoder(
+            obs_encoder.tactile_encoder,
+            color_order="BGR",
+            num_background_frames=num_background_frames,
+        )
+        streams = {s: pipeline.stream() for s in obs_encoder.tactile_sensors}
+        for _ in range(num_background_frames):
+            for s, frame in scene.tactile(0.0).items():
+                if s in streams:
+                    streams[s].add_blank(frame)
+    policy.eval()
+    policy.reset()
+    qpos = script.qpos[0].copy()
+    closure = 0.0
+    states, actions, step_ms = [], [], []
+    for _ in range(len(script)):
+        force = scene.force(closure)
+        start = time.perf_counter()
+        obs: dict[str, Any] = {
+            CAMERA_PREFIX + c: torch.from_numpy(frame)
+            .permute(2, 0, 1)[None]
+            .float()
+            .div_(255.0)
+            .to(device)
+            for c, frame in scene.images(qpos, force).items()
+            if c in obs_encoder.cameras
+        }
+        for s, frame in scene.tactile(force).items():
+            if s in streams:
+                obs[TACTILE_PREFIX + s] = streams[s](frame).to(device)
+        obs[STATE_KEY] = torch.from_numpy(qpos)[None].to(device)
+        obs[GRIPPER_CLOSED_KEY] = torch.tensor([closure > 0.5], device=device)
+        action = policy.select_action(obs)[0].float().cpu().numpy()
+        step_ms.append((time.perf_counter() - start) * 1e3)
+        states.append(qpos.copy())
+        actions.append(action)
+        closure = scene.step(closure, bool(action[-1] > 0.5))
+        qpos = np.concatenate([action[:NUM_JOINTS], [1.0 - SQUEEZE * closure]]).astype(np.float32)
+    realised = np.stack(states)
+    chosen = np.stack(actions)
+    reference = script.qpos[:, :NUM_JOINTS]
+    return RolloutResult(
+        qpos=realised,
+        actions=chosen,
+        joint_error=float(np.abs(realised[:, :NUM_JOINTS] - reference).mean()),
+        hold_error=float(np.abs(reference[:1] - reference).mean()),
+        gripper_agreement=float(((chosen[:, -1] > 0.5) == script.command).mean()),
+        step_ms=step_ms,
     )
 
 

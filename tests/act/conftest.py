@@ -2,22 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import pytest
-import torch
 
 
 @pytest.fixture()
-def torch_single_thread() -> Iterator[None]:
-    """Run tiny models on one intra-op thread.
+def torch_single_thread(one_thread: None) -> None:
+    """The shared ``one_thread`` fixture (tests/conftest.py) under the name the ACT tests use.
 
-    The test machines share two cores between several pytest processes; with two OpenMP
-    threads per process the oversubscription made tiny forwards 10x slower than one thread.
+    Kept so ``usefixtures("torch_single_thread")`` in the test modules keeps working until they
+    switch to ``one_thread``; it adds nothing of its own.
     """
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 import torch
@@ -13,9 +12,11 @@ from safetensors.torch import load_file
 
 from tactile_zoo.act import TemporalEnsembler
 
+from ..conftest import GOLDENS_DIR
+
 pytestmark = pytest.mark.usefixtures("torch_single_thread")
 
-GOLDEN = Path(__file__).resolve().parents[1] / "data" / "goldens" / "temporal_ensembling"
+GOLDEN = GOLDENS_DIR / "temporal_ensembling"
 
 
 def offline_ensemble(chunks: torch.Tensor, coeff: float) -> torch.Tensor:

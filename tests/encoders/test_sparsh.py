@@ -21,9 +21,10 @@ from tactile_zoo.encoders.sparsh import (
 from tactile_zoo.hub import CheckpointFormatError, CheckpointMismatchError
 from tactile_zoo.registry import ENCODERS
 
+from ..conftest import GOLDENS_DIR
 from ..hf_cache import lay_hf_cache
 
-GOLDEN = Path(__file__).resolve().parents[1] / "data" / "goldens" / "sparsh"
+GOLDEN = GOLDENS_DIR / "sparsh"
 TINY = {"img_size": (64, 48), "embed_dim": 32, "depth": 1, "num_heads": 2}
 
 

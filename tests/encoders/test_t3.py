@@ -14,9 +14,10 @@ from tactile_zoo.encoders.t3 import DIGIT_MEAN, DIGIT_STD, T3_MEDIUM_WEIGHTS, T3
 from tactile_zoo.hub import CheckpointFormatError, CheckpointMismatchError
 from tactile_zoo.registry import ENCODERS
 
+from ..conftest import GOLDENS_DIR
 from ..hf_cache import lay_hf_cache
 
-GOLDEN = Path(__file__).resolve().parents[1] / "data" / "goldens" / "t3"
+GOLDEN = GOLDENS_DIR / "t3"
 TINY = {"embed_dim": 32, "num_heads": 2, "encoder_depth": 1, "trunk_depth": 1}
 
 

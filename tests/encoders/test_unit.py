@@ -11,7 +11,9 @@ import tactile_zoo as tz
 from tactile_zoo.encoders.unit import UniTConfig, UniTEncoder
 from tactile_zoo.hub import CheckpointMismatchError
 
-GOLDEN = Path(__file__).resolve().parents[1] / "data" / "goldens" / "unit"
+from ..conftest import GOLDENS_DIR
+
+GOLDEN = GOLDENS_DIR / "unit"
 
 TINY = {
     "ch": 32,

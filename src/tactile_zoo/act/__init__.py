@@ -1,8 +1,10 @@
-"""Action Chunking with Transformers (ACT) policy and temporal ensembling."""
+"""Action Chunking with Transformers (ACT) policy and temporal ensembling.
+
+Training lives in :mod:`tactile_zoo.training` (task ``act``).
+"""
 
 from .config import ACTConfig
 from .ensemble import TemporalEnsembler
 from .policy import ACTPolicy
-from .train import TrainConfig, train
 
-__all__ = ["ACTConfig", "ACTPolicy", "TemporalEnsembler", "TrainConfig", "train"]
+__all__ = ["ACTConfig", "ACTPolicy", "TemporalEnsembler"]

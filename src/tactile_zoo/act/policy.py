@@ -31,17 +31,17 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..hub import PretrainedMixin, get_build_config, register_factory, to_jsonable
-from ..observation import CAMERA_PREFIX, STATE_KEY, TACTILE_PREFIX, ObservationEncoder, build
+from ..constants import ACTION_KEY, ACTION_PAD_KEY, CAMERA_PREFIX, STATE_KEY, TACTILE_PREFIX
+from ..hub import PretrainedMixin, to_jsonable
+from ..observation import ObservationEncoder, build
 from ..pos_embed import sine_1d
+from ..registry import build_from_config, get_build_config, register_factory
 from ..validation import check_finite, check_flags, check_tensor, check_vector_batch
 from .config import ACTConfig
 from .ensemble import TemporalEnsembler
 
 logger = logging.getLogger(__name__)
 
-ACTION_KEY = "action"
-ACTION_PAD_KEY = "action_is_pad"
 KIND = "act_policy"
 
 
@@ -861,6 +861,16 @@ def _from_config(name: str, kwargs: dict[str, Any]) -> ACTPolicy:
     del name
     config = ACTConfig.from_dict(dict(kwargs["config"]))
     obs_cfg = dict(kwargs["obs_encoder"])
+    if obs_cfg.get("kind") == "class":  # an ObservationEncoder built by hand, not by build()
+        obs_encoder = build_from_config(obs_cfg)
+        if not isinstance(obs_encoder, ObservationEncoder):
+            raise ValueError(f"act_policy config: obs_encoder builds a {type(obs_encoder)}")
+        return ACTPolicy(
+            config,
+            obs_encoder,
+            action_dim=int(kwargs["action_dim"]),
+            state_dim=int(kwargs["state_dim"]),
+        )
     if obs_cfg.get("kind") != "observation_encoder":
         raise ValueError(
             f"act_policy config: obs_encoder must be an observation_encoder, got {obs_cfg}"

@@ -6,7 +6,7 @@ again and the arm returns. The motion is one template for all episodes (only the
 position, the grasp timing and small offsets vary), so the next state is a function of the
 current observation. What a small policy can learn from it:
 
-- the **tactile** frames are the bundled DIGIT background (``tactile_zoo.demo.load_digit_frame``)
+- the **tactile** frames are the bundled DIGIT background (``tactile_zoo.assets.load_digit_frame``)
   with a contact blob whose radius and shading grow with the gripper force, at a per-episode
   position on each sensor, plus +-2 levels of sensor noise (frames before the grasp are blank,
   so the first ``num_blank_frames`` make a background);
@@ -23,15 +23,14 @@ can be fed back into the same scene (closed-loop replay in ``tactile-zoo demo``)
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
 
+from ..assets import load_digit_frame
 from .episode import Episode
 from .hdf5 import episode_path, write_episode
 
@@ -44,8 +43,6 @@ SQUEEZE = 0.6
 
 
 def _digit_frame(hw: tuple[int, int] | None) -> np.ndarray:
-    from ..demo import load_digit_frame
-
     frame = load_digit_frame()
     if hw is not None and tuple(hw) != frame.shape[:2]:
         frame = cv2.resize(frame, (hw[1], hw[0]), interpolation=cv2.INTER_AREA)
@@ -353,108 +350,3 @@ def make_synthetic_episodes(
         )
         for i in range(n_episodes)
     ]
-
-
-# --------------------------------------------------------------------------- closed-loop replay
-
-
-@dataclass
-class RolloutResult:
-    """A closed-loop run of a policy in a :class:`SyntheticScene`.
-
-    Attributes:
-        qpos: ``(T, 8)`` states the policy drove the scene through.
-        actions: ``(T, 8)`` actions it chose.
-        joint_error: Mean absolute joint deviation from the scripted demonstration (rad).
-        hold_error: The same for a policy that never moves (a reference point).
-        gripper_agreement: Fraction of steps whose gripper command matches the script's.
-        step_ms: Per-step latency of tactile preprocessing + ``select_action``, milliseconds.
-    """
-
-    qpos: np.ndarray
-    actions: np.ndarray
-    joint_error: float
-    hold_error: float
-    gripper_agreement: float
-    step_ms: list[float]
-
-
-def replay_closed_loop(
-    policy: Any, script: GraspScript, *, num_background_frames: int, device: str = "cpu"
-) -> RolloutResult:
-    """Run ``policy`` closed-loop in the scene of ``script`` and compare with the script.
-
-    The live path of a robot: one :meth:`TactilePipeline.stream` per sensor gets
-    ``num_background_frames`` blank frames first (the rollout's background), then each step
-    renders the cameras and sensors from the current state, calls ``policy.select_action``
-    (temporal ensembling if the policy has it), moves the joints to the action's targets and
-    the gripper towards its command (rate-limited, as in the data).
-
-    Args:
-        policy: An :class:`~tactile_zoo.act.ACTPolicy` trained on episodes of this kind.
-        script: The demonstration to follow (its first state is the start state).
-        num_background_frames: Blank frames for each tactile stream's background.
-        device: Where the policy runs.
-    """
-    import torch
-
-    from ..transforms import for_encoder
-
-    obs_encoder = policy.obs_encoder
-    scene = script.scene
-    missing = [c for c in obs_encoder.cameras if c not in scene.cameras] + [
-        s for s in obs_encoder.tactile_sensors if s not in scene.tactile_sensors
-    ]
-    if missing:
-        raise ValueError(f"the policy reads streams {missing} that the scene does not render")
-    streams = {}
-    if obs_encoder.tactile_encoder is not None:
-        pipeline = for_encoder(
-            obs_encoder.tactile_encoder,
-            color_order="BGR",
-            num_background_frames=num_background_frames,
-        )
-        streams = {s: pipeline.stream() for s in obs_encoder.tactile_sensors}
-        for _ in range(num_background_frames):
-            for s, frame in scene.tactile(0.0).items():
-                if s in streams:
-                    streams[s].add_blank(frame)
-    policy.eval()
-    policy.reset()
-    qpos = script.qpos[0].copy()
-    closure = 0.0
-    states, actions, step_ms = [], [], []
-    for _ in range(len(script)):
-        force = scene.force(closure)
-        start = time.perf_counter()
-        obs: dict[str, Any] = {
-            f"observation.images.{c}": torch.from_numpy(frame)
-            .permute(2, 0, 1)[None]
-            .float()
-            .div_(255.0)
-            .to(device)
-            for c, frame in scene.images(qpos, force).items()
-            if c in obs_encoder.cameras
-        }
-        for s, frame in scene.tactile(force).items():
-            if s in streams:
-                obs[f"observation.tactile.{s}"] = streams[s](frame).to(device)
-        obs["observation.state"] = torch.from_numpy(qpos)[None].to(device)
-        obs["observation.gripper_closed"] = torch.tensor([closure > 0.5], device=device)
-        action = policy.select_action(obs)[0].float().cpu().numpy()
-        step_ms.append((time.perf_counter() - start) * 1e3)
-        states.append(qpos.copy())
-        actions.append(action)
-        closure = scene.step(closure, bool(action[-1] > 0.5))
-        qpos = np.concatenate([action[:NUM_JOINTS], [1.0 - SQUEEZE * closure]]).astype(np.float32)
-    realised = np.stack(states)
-    chosen = np.stack(actions)
-    reference = script.qpos[:, :NUM_JOINTS]
-    return RolloutResult(
-        qpos=realised,
-        actions=chosen,
-        joint_error=float(np.abs(realised[:, :NUM_JOINTS] - reference).mean()),
-        hold_error=float(np.abs(reference[:1] - reference).mean()),
-        gripper_agreement=float(((chosen[:, -1] > 0.5) == script.command).mean()),
-        step_ms=step_ms,
-    )

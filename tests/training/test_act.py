@@ -2,7 +2,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -14,9 +13,13 @@ import yaml
 from safetensors.torch import load_file
 
 from tactile_zoo.act import ACTPolicy
-from tactile_zoo.act.train import StepBatchSampler, TrainConfig, latest_checkpoint, train
 from tactile_zoo.cli import main
 from tactile_zoo.data import EpisodeDataset, make_synthetic_episodes
+from tactile_zoo.data.samplers import EpochSampler, ShardedBatchSampler
+from tactile_zoo.training import FitResult, fit, latest_checkpoint
+from tactile_zoo.training.act import ACTTask, ACTTaskConfig
+from tactile_zoo.training.config import split_config
+from tactile_zoo.transforms import for_encoder
 
 NUM_BG = 4
 # A tiny ACT (D = 32, one layer everywhere, chunk 4). The camera ResNet-18 is full size: it is
@@ -49,7 +52,8 @@ def episodes(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
-def _config(episodes: Path, out: Path, **overrides: Any) -> TrainConfig:
+def _values(episodes: Path, out: Path, **overrides: Any) -> dict[str, Any]:
+    """A flat training config (runtime + ACT fields), as a config file holds it."""
     values: dict[str, Any] = {
         "dataset": str(episodes),
         "output_dir": str(out),
@@ -63,68 +67,62 @@ def _config(episodes: Path, out: Path, **overrides: Any) -> TrainConfig:
         "log_every": 1,
         "checkpoint_every": 2,
         "num_background_frames": NUM_BG,
+        "amp": "off",
     }
     values.update(overrides)
-    return TrainConfig(**values)
+    return values
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def _train(episodes: Path, out: Path, **overrides: Any) -> FitResult:
+    run, config = split_config(_values(episodes, out, **overrides), ACTTaskConfig)
+    return fit(ACTTask(config), run)
 
 
 # --------------------------------------------------------------------------- sampler
 
 
 def test_step_batches_depend_only_on_seed_and_step() -> None:
-    full = StepBatchSampler(10, 4, seed=3, start_step=0, end_step=6)
+    full = ShardedBatchSampler(EpochSampler(10, 4, seed=3), end_step=6)
     batches = list(full)
     assert len(batches) == 6 and all(len(b) == 4 for b in batches)
     # Steps walk through whole epochs: each run of 10 items is a permutation.
     stream = [i for b in batches for i in b]
     assert sorted(stream[:10]) == list(range(10)) and sorted(stream[10:20]) == list(range(10))
     assert stream[:10] != stream[10:20], "every epoch has its own order"
-    resumed = StepBatchSampler(10, 4, seed=3, start_step=4, end_step=6)
+    resumed = ShardedBatchSampler(EpochSampler(10, 4, seed=3), start_step=4, end_step=6)
     assert list(resumed) == batches[4:]
-    other = StepBatchSampler(10, 4, seed=4, start_step=0, end_step=6)
+    other = ShardedBatchSampler(EpochSampler(10, 4, seed=4), end_step=6)
     assert list(other) != batches
-
-
-def test_ranks_split_each_global_batch() -> None:
-    ref = list(StepBatchSampler(9, 4, seed=0, start_step=0, end_step=5))
-    shards = [
-        list(StepBatchSampler(9, 4, seed=0, start_step=0, end_step=5, rank=r, world_size=2))
-        for r in range(2)
-    ]
-    for step, batch in enumerate(ref):
-        assert shards[0][step] == batch[0::2] and shards[1][step] == batch[1::2]
-    with pytest.raises(ValueError, match="divisible"):
-        StepBatchSampler(9, 3, seed=0, start_step=0, end_step=1, world_size=2)
 
 
 # --------------------------------------------------------------------------- config
 
 
 def test_config_files_and_unknown_fields(tmp_path: Path) -> None:
-    values = {"dataset": "d", "output_dir": "o", "steps": 7, "policy": {"chunk_size": 5}}
+    values = {"task": "act", "dataset": "d", "output_dir": "o", "steps": 7}
+    values["policy"] = {"chunk_size": 5}
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(values))
     (tmp_path / "c.json").write_text(json.dumps(values))
+    from tactile_zoo.training.config import apply_overrides, read_mapping_file
+
     for name in ("c.yaml", "c.json"):
-        cfg = TrainConfig.from_file(tmp_path / name)
-        assert cfg.steps == 7 and cfg.act_config().chunk_size == 5
+        flat = read_mapping_file(tmp_path / name)
+        flat.pop("task")
+        run, cfg = split_config(flat, ACTTaskConfig)
+        assert run.steps == 7 and cfg.act_config().chunk_size == 5
         assert cfg.act_config().lr == 1e-5 and cfg.act_config().backbone_lr == 1e-5
         assert cfg.act_config().weight_decay == 1e-4 and cfg.act_config().grad_clip_norm == 10.0
-    (tmp_path / "bad.yaml").write_text(yaml.safe_dump({**values, "stepz": 3}))
-    with pytest.raises(ValueError, match="stepz"):
-        TrainConfig.from_file(tmp_path / "bad.yaml")
-    (tmp_path / "bad2.json").write_text(json.dumps({**values, "policy": {"chunk": 3}}))
+    over = apply_overrides(values, ["steps=9", "policy.chunk_size=3", "encoder=sparsh"])
+    assert over["steps"] == 9 and over["policy"] == {"chunk_size": 3}
+    assert over["encoder"] == "sparsh" and values["steps"] == 7
+    with pytest.raises(ValueError, match=r"'stepz' \(did you mean 'steps'\?\)"):
+        split_config({"stepz": 3, "dataset": "d", "output_dir": "o"}, ACTTaskConfig)
     with pytest.raises(ValueError, match="chunk"):
-        TrainConfig.from_file(tmp_path / "bad2.json")
-    with pytest.raises(ValueError, match="batch_size"):
-        TrainConfig(dataset="d", output_dir="o", batch_size=0)
+        ACTTaskConfig(dataset="d", policy={"chunk": 3})
+    (tmp_path / "bad.yaml").write_text(yaml.safe_dump({**values, "task": "actt"}))
+    assert main(["train", str(tmp_path / "bad.yaml")]) == 2
     with pytest.raises(ValueError, match=r"\.yaml"):
-        TrainConfig.from_file((tmp_path / "c.txt", (tmp_path / "c.txt").write_text("x"))[0])
+        read_mapping_file((tmp_path / "c.txt", (tmp_path / "c.txt").write_text("x"))[0])
 
 
 # --------------------------------------------------------------------------- training loop
@@ -133,18 +131,18 @@ def test_config_files_and_unknown_fields(tmp_path: Path) -> None:
 def test_exact_resume_gives_the_same_loss_sequence(episodes: Path, tmp_path: Path) -> None:
     # Dropout and the CVAE noise are on, so an unrestored RNG would change the losses.
     common = {"encoder": "sparsh", "encoder_kwargs": TINY_SPARSH}
-    straight = train(_config(episodes, tmp_path / "a", **common))
+    straight = _train(episodes, tmp_path / "a", **common)
     assert straight.start_step == 0 and len(straight.losses) == 4
-    assert sorted(straight.val_losses) == [2, 4]
+    assert sorted(straight.validation) == [2, 4]
 
-    half = train(_config(episodes, tmp_path / "b", steps=2, **common))
+    half = _train(episodes, tmp_path / "b", steps=2, **common)
     assert half.losses == straight.losses[:2]
-    resumed = train(_config(episodes, tmp_path / "b", resume=True, **common))
+    resumed = _train(episodes, tmp_path / "b", **common)  # same folder: resumes
     assert resumed.start_step == 2
     assert resumed.losses == straight.losses[2:], "same loss sequence after the resume"
-    assert resumed.val_losses == {4: straight.val_losses[4]}
-    a = load_file(str(straight.policy_dir / "model.safetensors"))
-    b = load_file(str(resumed.policy_dir / "model.safetensors"))
+    assert resumed.validation == {4: straight.validation[4]}
+    a = load_file(str(straight.export_dir / "model.safetensors"))
+    b = load_file(str(resumed.export_dir / "model.safetensors"))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
     # The run's folder: checkpoints (newest two kept), a latest pointer, metrics, the policy.
@@ -152,17 +150,21 @@ def test_exact_resume_gives_the_same_loss_sequence(episodes: Path, tmp_path: Pat
     assert ckpts == ["step_00000002", "step_00000004"]
     assert latest_checkpoint(tmp_path / "b") == tmp_path / "b" / "checkpoints" / "step_00000004"
     records = [json.loads(line) for line in (tmp_path / "b" / "metrics.jsonl").open()]
-    assert [r["step"] for r in records if "loss" in r] == [1, 2, 3, 4]
+    assert [r["step"] for r in records] == [1, 2, 3, 4]
     assert {"l1", "kl", "grad_norm", "lr"} <= set(records[0])
+    assert [r["step"] for r in records if "val_loss" in r] == [2, 4]
+    # Every checkpoint holds the deployable model at its step.
+    assert (tmp_path / "b" / "checkpoints" / "step_00000002" / "model" / "config.json").is_file()
 
     # The saved policy is deployable: it loads alone and acts on dataset batches.
-    policy = ACTPolicy.from_pretrained(straight.policy_dir).eval()
+    policy = ACTPolicy.from_pretrained(straight.export_dir).eval()
     assert policy.obs_encoder.tactile_frozen
     ds = EpisodeDataset(
         episodes,
-        encoder=policy.obs_encoder.tactile_encoder,
+        tactile_transform=for_encoder(
+            policy.obs_encoder.tactile_encoder, num_background_frames=NUM_BG
+        ),
         chunk_size=4,
-        num_background_frames=NUM_BG,
     )
     batch = torch.utils.data.default_collate([ds[i] for i in (0, 9)])
     chunk = policy.predict_action_chunk(batch)
@@ -170,27 +172,29 @@ def test_exact_resume_gives_the_same_loss_sequence(episodes: Path, tmp_path: Pat
     # The normalisation came from the training episodes and was saved with the policy.
     assert not torch.allclose(policy.action_std, torch.ones(8))
 
-    # Rerunning into a folder with checkpoints needs resume; changed settings refuse to resume.
-    with pytest.raises(ValueError, match="resume=True"):
-        train(_config(episodes, tmp_path / "b", **common))
-    with pytest.raises(ValueError, match="seed"):
-        train(_config(episodes, tmp_path / "b", resume=True, steps=6, seed=1, **common))
+    # A folder with checkpoints and resume off is refused; changed settings refuse to resume.
+    with pytest.raises(ValueError, match="resume: true"):
+        _train(episodes, tmp_path / "b", resume=False, **common)
+    with pytest.raises(ValueError, match=r"seed: 0 -> 1"):
+        _train(episodes, tmp_path / "b", steps=6, seed=1, **common)
 
 
 def test_cli_train_with_a_tiny_config(
     episodes: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    cfg = _config(episodes, tmp_path / "cli", steps=1, val_every=0).to_dict()
+    cfg = {"task": "act", **_values(episodes, tmp_path / "cli", steps=3, val_every=0)}
     (tmp_path / "train.yaml").write_text(yaml.safe_dump(cfg))
-    assert main(["train", "--config", str(tmp_path / "train.yaml")]) == 0
+    assert main(["train", str(tmp_path / "train.yaml"), "--set", "steps=1"]) == 0
     out = capsys.readouterr().out
     assert "trained steps 1..1" in out and "val_loss" in out
-    assert (tmp_path / "cli" / "policy" / "model.safetensors").is_file()
-    assert main(["train", "--config", str(tmp_path / "missing.yaml")]) == 2
+    assert (tmp_path / "cli" / "export" / "model.safetensors").is_file()
+    assert main(["train", str(tmp_path / "missing.yaml")]) == 2
 
 
 @pytest.mark.slow
-def test_two_process_gloo_step_matches_one_process(episodes: Path, tmp_path: Path) -> None:
+def test_two_process_gloo_step_matches_one_process(
+    episodes: Path, tmp_path: Path, free_port: int
+) -> None:
     # Deterministic loss (no CVAE noise, no dropout), so one process and two must agree.
     # Chunk 8 over 24-step episodes pads many windows: the ranks hold different numbers of
     # valid action steps, which only a globally normalised L1 gets right.
@@ -204,17 +208,21 @@ def test_two_process_gloo_step_matches_one_process(episodes: Path, tmp_path: Pat
         "encoder": "sparsh",
         "encoder_kwargs": TINY_SPARSH,
     }
-    ds = EpisodeDataset(episodes, chunk_size=8)
-    sampler = StepBatchSampler(len(ds), 4, seed=0, start_step=0, end_step=3)
-    valid_per_rank = [
-        [int((~ds[i]["action_is_pad"]).sum()) for i in batch[r::2]]
-        for batch in sampler
+    ds = EpisodeDataset(episodes, chunk_size=8)  # val_episodes=0: every episode trains
+    ranks = [
+        ShardedBatchSampler(EpochSampler(len(ds), 4, seed=0), rank=r, world_size=2, end_step=3)
         for r in range(2)
+    ]
+    valid_per_rank = [
+        [int((~ds[i]["action_is_pad"]).sum()) for i in batch]
+        for step in range(3)
+        for sampler in ranks
+        for batch in sampler.micro_batches(step)
     ]
     assert len({sum(v) for v in valid_per_rank}) > 1, "the test needs unevenly padded shards"
 
-    single = train(_config(episodes, tmp_path / "one", **kwargs))
-    config = _config(episodes, tmp_path / "two", **kwargs).to_dict()
+    single = _train(episodes, tmp_path / "one", **kwargs)
+    config = {"task": "act", **_values(episodes, tmp_path / "two", **kwargs)}
     (tmp_path / "ddp.json").write_text(json.dumps(config))
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
     proc = subprocess.run(
@@ -224,11 +232,10 @@ def test_two_process_gloo_step_matches_one_process(episodes: Path, tmp_path: Pat
             "torch.distributed.run",
             "--nproc_per_node=2",
             "--master_addr=127.0.0.1",
-            f"--master_port={_free_port()}",
+            f"--master_port={free_port}",
             "-m",
             "tactile_zoo.cli",
             "train",
-            "--config",
             str(tmp_path / "ddp.json"),
         ],
         env=env,
@@ -242,8 +249,8 @@ def test_two_process_gloo_step_matches_one_process(episodes: Path, tmp_path: Pat
     records = [json.loads(line) for line in (tmp_path / "two" / "metrics.jsonl").open()]
     ddp_losses = [r["loss"] for r in records if "loss" in r]
     assert ddp_losses == pytest.approx(single.losses, rel=1e-5)
-    one = load_file(str(single.policy_dir / "model.safetensors"))
-    two = load_file(str(tmp_path / "two" / "policy" / "model.safetensors"))
+    one = load_file(str(single.export_dir / "model.safetensors"))
+    two = load_file(str(tmp_path / "two" / "export" / "model.safetensors"))
     assert one.keys() == two.keys()
     worst = max(float((one[k].double() - two[k].double()).abs().max()) for k in one)
     assert worst <= 1e-6, f"max |params(1 process) - params(2 processes)| = {worst}"

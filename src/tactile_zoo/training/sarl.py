@@ -1,4 +1,4 @@
-"""SARL pretraining from scratch: BYOL + SAL + PPDA + RAM on two views of each tactile frame.
+"""Task ``sarl``: SARL pretraining from scratch, BYOL + SAL + PPDA + RAM on two views of a frame.
 
 Online network: the SARL ResNet-18 (:class:`~tactile_zoo.encoders.sarl.SARLEncoder`), a projector
 ``512 -> 2048 (BN, ReLU) -> 256`` followed by ``BatchNorm1d(256, affine=False)``, and a
@@ -8,10 +8,11 @@ statistics) without gradients. The loss, with each spatial term averaged over bo
 
     L = [byol(p1, z2') + byol(p2, z1')] + 0.10 SAL + 0.05 PPDA + 0.02 RAM
 
-SAL uses layers 2-4, PPDA and RAM layer 3 (see :mod:`tactile_zoo.pretrain.sarl_losses`). Views
-come from :class:`~tactile_zoo.pretrain.views.TwoViewAugment` applied to background-subtracted
-frames at the sensor's native resolution, so each view's crop box refers to the real frame.
-Optimiser (upstream recipe): AdamW, lr 1e-3, weight decay 1e-4 on every parameter.
+SAL uses layers 2-4, PPDA and RAM layer 3 (see :mod:`.sarl_losses`). Views come from
+:class:`~.views.TwoViewAugment` applied to background-subtracted frames at the sensor's native
+resolution, so each view's crop box refers to the real frame. Optimiser (upstream recipe):
+AdamW, lr 1e-3, weight decay 1e-4 on every parameter. :class:`SARLTask` runs it on the
+runtime (:mod:`.encoder_task`); the export is the SARL encoder.
 """
 
 from __future__ import annotations
@@ -22,10 +23,10 @@ from dataclasses import dataclass, replace
 import torch
 from torch import nn
 
+from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
-from .frames import TactileFrames
-from .runner import PretrainObjective
+from .encoder_task import EncoderPretrainTask, PretrainObjective
 from .sarl_losses import (
     PrototypeDistributionLoss,
     RegionAffinityLoss,
@@ -153,18 +154,18 @@ class SARLObjective(PretrainObjective):
         self.default_weight_decay = cfg.weight_decay
 
     def input_pipeline(
-        self, frames: TactileFrames, num_background_frames: int = 50
+        self, color_order: str, frame_hw: tuple[int, int], num_background_frames: int = 50
     ) -> TactilePipeline:
         """Background-subtracted RGB frames in [0, 1] at native size; views are cut from these."""
         spec = replace(
             self.encoder.input_spec,
-            size=frames.frame_hw,
+            size=tuple(frame_hw),
             mean=None,
             std=None,
             value_range=(0.0, 1.0),
         )
         return for_encoder(
-            spec, color_order=frames.color_order, num_background_frames=num_background_frames
+            spec, color_order=color_order, num_background_frames=num_background_frames
         )
 
     def prepare(self, x: torch.Tensor, generator: torch.Generator) -> tuple[object, ...]:
@@ -216,4 +217,17 @@ class SARLObjective(PretrainObjective):
                 p_t.mul_(mu).add_(p_o.detach(), alpha=1.0 - mu)
 
 
-__all__ = ["SARLObjective", "SARLObjectiveConfig", "mlp", "resnet_pyramid"]
+class SARLTask(EncoderPretrainTask):
+    """Task ``sarl``: SARL from scratch (or continued from ``init``, a SARL checkpoint)."""
+
+    name = "sarl"
+    encoders = ("sarl",)
+    objective_config_class = SARLObjectiveConfig
+
+    def build_objective(self) -> SARLObjective:
+        c = self.config
+        encoder = create_encoder(self.encoder_name, checkpoint=c.init, **c.encoder_kwargs)
+        return SARLObjective(encoder, self.objective_config())
+
+
+__all__ = ["SARLObjective", "SARLObjectiveConfig", "SARLTask", "mlp", "resnet_pyramid"]

@@ -12,22 +12,31 @@ from hypothesis import strategies as st
 
 import tactile_zoo as tz
 from tactile_zoo.data import Episode
-from tactile_zoo.pretrain import (
-    PretrainConfig,
-    SARLObjective,
-    SARLObjectiveConfig,
-    TactileFrames,
+from tactile_zoo.training import RunConfig, fit
+from tactile_zoo.training.checkpoint import seed_everything
+from tactile_zoo.training.encoder_task import EncoderPretrainConfig
+from tactile_zoo.training.sarl import SARLObjective, SARLTask
+from tactile_zoo.training.views import (
     TwoViewAugment,
     ViewAugmentConfig,
     correspondence_grid,
-    run_pretraining,
+    sample_crop_box,
 )
-from tactile_zoo.pretrain.views import sample_crop_box
 
-from .helpers import fixed_batch_loss, params_equal
+from .conftest import NUM_BG, TINY_SARL, TINY_SARL_OBJECTIVE, fixed_batch_loss, params_equal
 
-TINY_ENCODER = {"img_size": (32, 32)}
-TINY_OBJECTIVE = {"proj_hidden": 128, "pred_hidden": 64, "proj_dim": 32}
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _config(**overrides: object) -> EncoderPretrainConfig:
+    values = {"encoder_kwargs": TINY_SARL, "objective": TINY_SARL_OBJECTIVE,
+              "num_background_frames": NUM_BG, **overrides}  # fmt: skip
+    return EncoderPretrainConfig(**values)  # type: ignore[arg-type]
+
+
+def _run(out: Path, steps: int, **overrides: object) -> RunConfig:
+    values = {"steps": steps, "batch_size": 4, "amp": "off", "device": "cpu", **overrides}
+    return RunConfig(output_dir=str(out), **values)  # type: ignore[arg-type]
 
 
 @given(h=st.integers(8, 400), w=st.integers(8, 400), seed=st.integers(0, 10_000))
@@ -75,46 +84,39 @@ def test_correspondence_aligns_view_content() -> None:
     assert float(err.mean()) < 0.02
 
 
-def _objective(seed: int = 0) -> SARLObjective:
-    torch.manual_seed(seed)
-    enc = tz.create_encoder("sarl", **TINY_ENCODER)
-    return SARLObjective(enc, SARLObjectiveConfig(**TINY_OBJECTIVE))
-
-
 def test_sarl_decreases_and_loads_back(digit_episodes: list[Episode], tmp_path: Path) -> None:
-    frames = TactileFrames(digit_episodes)
-    objective = _objective()
-    before = fixed_batch_loss(objective, frames)
-    config = PretrainConfig(
-        steps=8, batch_size=4, lr=2e-3, num_background_frames=4, checkpoint_every=5
-    )
-    result = run_pretraining(objective, frames, tmp_path / "out", config)
-    after = fixed_batch_loss(objective, frames)
+    task = SARLTask(_config(lr=1e-2), episodes=digit_episodes)
+    result = fit(task, _run(tmp_path / "out", 8, checkpoint_every=5))
+    seed_everything(0)  # the runtime seeds with RunConfig.seed, then builds the objective
+    start = task.build_objective()
+    after, before = fixed_batch_loss(task.objective, task), fixed_batch_loss(start, task)
     assert after < before, (before, after)
     assert {"byol", "sal", "ppda", "ram"} <= set(result.history[-1])
-    loaded = tz.create_encoder("sarl", checkpoint=tmp_path / "out", **TINY_ENCODER)
-    assert params_equal(loaded, objective.encoder)
+    loaded = tz.create_encoder("sarl", checkpoint=tmp_path / "out" / "export", **TINY_SARL)
+    encoder = task.objective.encoder
+    assert params_equal(loaded, encoder)
     x = torch.randn(2, 3, 32, 32)
-    loaded.eval(), objective.encoder.eval()
-    assert torch.allclose(loaded(x), objective.encoder(x))
+    loaded.eval(), encoder.eval()
+    assert torch.allclose(loaded(x), encoder(x))
 
 
 def test_exact_resume(digit_episodes: list[Episode], tmp_path: Path) -> None:
-    frames = TactileFrames(digit_episodes)
-    cfg = {"batch_size": 2, "num_background_frames": 4, "checkpoint_every": 2}
-    straight = _objective()
-    run_pretraining(straight, frames, tmp_path / "a", PretrainConfig(steps=4, **cfg))
-    first = _objective()
-    run_pretraining(first, frames, tmp_path / "b", PretrainConfig(steps=2, **cfg))
-    resumed = _objective(seed=1)  # different init: everything must come from the checkpoint
-    result = run_pretraining(resumed, frames, tmp_path / "b", PretrainConfig(steps=4, **cfg))
-    assert result.resumed_from == 2
+    def run(out: str, steps: int) -> tuple[SARLTask, list[float]]:
+        task = SARLTask(_config(), episodes=digit_episodes)
+        result = fit(task, _run(tmp_path / out, steps, batch_size=2, checkpoint_every=2))
+        return task, result.losses
+
+    straight, losses = run("a", 4)
+    run("b", 2)
+    resumed, resumed_losses = run("b", 4)
+    assert resumed_losses == losses[2:]
     assert params_equal(straight, resumed)
 
 
 def test_wrong_encoder_is_refused() -> None:
     with pytest.raises(TypeError, match="ResNet tactile encoder"):
         SARLObjective(torch.nn.Linear(2, 2))  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="divisible"):
-        frames_cfg = PretrainConfig(steps=1, batch_size=3, grad_accum=2)
-        run_pretraining(_objective(), None, "unused", frames_cfg)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="pretrains encoders"):
+        SARLTask(_config(encoder="unit"))
+    with pytest.raises(ValueError, match="did you mean 'proj_dim'"):
+        SARLTask(_config(objective={"proj_dimm": 8}))

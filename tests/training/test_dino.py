@@ -11,18 +11,26 @@ from hypothesis import strategies as st
 
 import tactile_zoo as tz
 from tactile_zoo.data import Episode
-from tactile_zoo.pretrain import DINOObjective, DINOObjectiveConfig, TactileFrames, build_objective
-from tactile_zoo.pretrain.dino import register_embedding, sample_block_masks
-
-from .helpers import fixed_batch_loss, params_equal
-
-GOLDEN_WEIGHTS = (
-    Path(__file__).resolve().parents[1] / "data" / "goldens" / "sparsh" / "weights.safetensors"
+from tactile_zoo.training import RunConfig, fit
+from tactile_zoo.training.checkpoint import seed_everything
+from tactile_zoo.training.dino import (
+    DINOObjective,
+    DINOObjectiveConfig,
+    DINOTask,
+    register_embedding,
+    sample_block_masks,
 )
-# The golden's architecture (ViT with 96-d tokens, 2 blocks); the weights are size-independent,
-# so a small portrait input keeps the test fast.
-TINY = {"embed_dim": 96, "depth": 2, "num_heads": 2, "img_size": (64, 48)}
-TINY_HEAD = {"out_dim": 256, "hidden_dim": 64, "bottleneck_dim": 32, "teacher_warmup_steps": 4}
+from tactile_zoo.training.encoder_task import EncoderPretrainConfig
+
+from ..conftest import GOLDENS_DIR
+from .conftest import NUM_BG, TINY_DINO_HEAD, TINY_SPARSH, fixed_batch_loss, params_equal
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+GOLDEN_WEIGHTS = GOLDENS_DIR / "sparsh" / "weights.safetensors"
+# The golden's architecture; the weights are size-independent, so a small input keeps it fast.
+TINY = TINY_SPARSH
+TINY_HEAD = TINY_DINO_HEAD
 # For the decrease check the target is held still (no teacher EMA, no centre update), so the
 # loss on a fixed batch is a fixed function of the student; the EMA and centring are checked
 # separately below. With them on, DINO's loss first rises while the centre builds up.
@@ -57,31 +65,39 @@ def test_block_masks_are_in_grid_blocks(batch: int, h: int, w: int, seed: int) -
 def test_dino_adaptation_decreases_and_loads_back(
     digit_episodes: list[Episode], tmp_path: Path
 ) -> None:
-    torch.manual_seed(0)
-    result = tz.pretrain(
-        "sparsh", digit_episodes, tmp_path / "out", steps=8, batch_size=2, lr=1e-3,
-        encoder_kwargs=TINY, objective_kwargs=STILL, init=GOLDEN_WEIGHTS, num_background_frames=4,
+    config = EncoderPretrainConfig(
+        encoder_kwargs=TINY, objective=STILL, init=str(GOLDEN_WEIGHTS), lr=1e-3,
+        num_background_frames=NUM_BG,
     )  # fmt: skip
-    released = tz.create_encoder("sparsh", checkpoint=GOLDEN_WEIGHTS, **TINY)
-    adapted = tz.create_encoder("sparsh", checkpoint=tmp_path / "out", **TINY)
-    assert params_equal(adapted, result.encoder)
-    assert not params_equal(adapted, released)
-    frames = TactileFrames(digit_episodes)
-    # pretrain() seeds, then builds the objective: the same two calls rebuild its starting point.
-    torch.manual_seed(0)
-    start = build_objective(
-        "sparsh", encoder_kwargs=TINY, init=GOLDEN_WEIGHTS, objective_kwargs=STILL
+    task = DINOTask(config, episodes=digit_episodes)
+    out = tmp_path / "out"
+    result = fit(
+        task, RunConfig(output_dir=str(out), steps=8, batch_size=2, amp="off", device="cpu")
     )
+    released = tz.create_encoder("sparsh", checkpoint=GOLDEN_WEIGHTS, **TINY)
+    adapted = tz.create_encoder("sparsh", checkpoint=out / "export", **TINY)
+    assert params_equal(adapted, task.objective.encoder)
+    assert not params_equal(adapted, released)
+    # The runtime seeds, then builds the objective: the same two calls rebuild its start.
+    seed_everything(0)
+    start = DINOTask(config).build_objective()
     assert params_equal(start.encoder, released)
-    trained = DINOObjective(tz.create_encoder("sparsh", **TINY), DINOObjectiveConfig(**STILL))
-    state = torch.load(tmp_path / "out" / "train_state" / "last.pt", weights_only=True)
-    trained.load_state_dict(state["objective"])
+    trained = task.objective
     # Same teacher temperature for both evaluations.
     start.begin_step(8), trained.begin_step(8)
-    assert fixed_batch_loss(trained, frames) < fixed_batch_loss(start, frames)
+    assert fixed_batch_loss(trained, task) < fixed_batch_loss(start, task)
     assert result.history[-1]["teacher_temp"] == pytest.approx(
         DINOObjectiveConfig(**TINY_HEAD).teacher_temp
     )
+
+
+def test_sparsh_encoders_and_pretrained_flag() -> None:
+    assert DINOTask(EncoderPretrainConfig(encoder="sparsh_small")).encoder_name == "sparsh_small"
+    with pytest.raises(ValueError, match="pretrains encoders"):
+        DINOTask(EncoderPretrainConfig(encoder="unit"))
+    # pretrained: false starts from random weights instead of fetching the released ones.
+    task = DINOTask(EncoderPretrainConfig(encoder_kwargs={**TINY, "pretrained": False}))
+    assert isinstance(task.build_objective(), DINOObjective)
 
 
 def test_teacher_ema_and_centre_updates() -> None:

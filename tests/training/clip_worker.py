@@ -1,7 +1,7 @@
 """Tiny synthetic CLIP pretraining runs for the tests; run under torchrun as a script too.
 
 ``python -m torch.distributed.run --nproc_per_node=2 clip_worker.py OUT_DIR`` runs the same
-pretraining as ``pretrain(tiny_config(OUT_DIR), episodes=tiny_episodes())`` in one process.
+pretraining as ``run_clip(tiny_config(OUT_DIR), tiny_episodes())`` in one process.
 """
 
 from __future__ import annotations
@@ -12,6 +12,9 @@ from typing import Any
 import numpy as np
 
 from tactile_zoo.data import Episode
+from tactile_zoo.training import FitResult, fit
+from tactile_zoo.training.clip import CLIPRTask, CLIPTaskConfig, CLIPTTask
+from tactile_zoo.training.config import split_config
 
 
 def tiny_episodes(
@@ -43,9 +46,9 @@ def tiny_episodes(
 
 
 def tiny_config(output_dir: str, **overrides: Any) -> dict[str, Any]:
-    """A ResNet-18-baseline CLIP-R run at 16x16 pixels with narrow projectors."""
+    """A ResNet-18-baseline CLIP-R run at 16x16 pixels with narrow projectors (a flat config)."""
     return {
-        "variant": "clip_r",
+        "task": "clip_r",
         "encoder": "resnet18",
         "encoder_kwargs": {"img_size": [16, 16]},
         "output_dir": output_dir,
@@ -60,11 +63,18 @@ def tiny_config(output_dir: str, **overrides: Any) -> dict[str, Any]:
         "log_every": 1,
         "checkpoint_every": 100,
         "device": "cpu",
+        "amp": "off",
         **overrides,
     }
 
 
-if __name__ == "__main__":
-    from tactile_zoo.fusion.clip import pretrain
+def run_clip(values: dict[str, Any], episodes: list[Episode] | None = None) -> FitResult:
+    """Run a flat CLIP config (``task`` clip_r or clip_t), optionally on in-memory episodes."""
+    values = dict(values)
+    cls = CLIPTTask if values.pop("task") == "clip_t" else CLIPRTask
+    run, config = split_config(values, CLIPTaskConfig)
+    return fit(cls(config, episodes=episodes), run)
 
-    pretrain(tiny_config(sys.argv[1]), episodes=tiny_episodes())
+
+if __name__ == "__main__":
+    run_clip(tiny_config(sys.argv[1]), tiny_episodes())

@@ -1,4 +1,4 @@
-"""UniT adaptation: fine-tune the VQGAN (encoder, codebook, decoder) on one's own tactile frames.
+"""Task ``unit``: UniT adaptation, fine-tuning the VQGAN (encoder, codebook, decoder) on own data.
 
 The autoencoder is UniT's taming ``VQModel``: ``encoder -> quant_conv -> quantize ->
 post_quant_conv -> decoder``. The encoder, ``quant_conv`` and codebook are the downstream
@@ -42,10 +42,10 @@ from ..encoders.unit import (
     _group_norm,
 )
 from ..hub import StateDict, load_state_dict_strict, read_state_dict
+from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
-from .frames import TactileFrames
-from .runner import PretrainObjective
+from .encoder_task import EncoderPretrainTask, PretrainObjective
 
 logger = logging.getLogger(__name__)
 
@@ -189,12 +189,10 @@ class UniTObjective(PretrainObjective):
         self.default_weight_decay = self.config.weight_decay
 
     def input_pipeline(
-        self, frames: TactileFrames, num_background_frames: int = 50
+        self, color_order: str, frame_hw: tuple[int, int], num_background_frames: int = 50
     ) -> TactilePipeline:
         return for_encoder(
-            self.encoder,
-            color_order=frames.color_order,
-            num_background_frames=num_background_frames,
+            self.encoder, color_order=color_order, num_background_frames=num_background_frames
         )
 
     def decode(self, z_q: torch.Tensor) -> torch.Tensor:
@@ -252,4 +250,25 @@ class UniTObjective(PretrainObjective):
         logger.info("loaded VQGAN weights from %s", path)
 
 
-__all__ = ["UniTObjective", "UniTObjectiveConfig", "Upsample", "VQGANDecoder"]
+class UniTTask(EncoderPretrainTask):
+    """Task ``unit``: fine-tune the VQGAN from ``init`` (UniT's released ``.ckpt``)."""
+
+    name = "unit"
+    encoders = ("unit",)
+    objective_config_class = UniTObjectiveConfig
+
+    def build_objective(self) -> UniTObjective:
+        c = self.config
+        encoder = create_encoder(self.encoder_name, **c.encoder_kwargs)
+        objective = UniTObjective(encoder, self.objective_config())
+        if c.init is not None:
+            objective.load_vqgan_checkpoint(c.init)
+        else:
+            logger.warning(
+                "UniT adaptation without init=<released VQGAN .ckpt>: the autoencoder starts "
+                "from random weights (training from scratch, not fine-tuning)"
+            )
+        return objective
+
+
+__all__ = ["UniTObjective", "UniTObjectiveConfig", "UniTTask", "Upsample", "VQGANDecoder"]

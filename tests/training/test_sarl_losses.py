@@ -2,23 +2,21 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 import torch
 from safetensors.torch import load_file
 
-from tactile_zoo.pretrain import (
+from tactile_zoo.training.sarl_losses import (
     PrototypeDistributionLoss,
     RegionAffinityLoss,
     SaliencyAlignmentLoss,
-    ViewMeta,
     byol_loss,
-    correspondence_grid,
-    region_correspondence,
 )
+from tactile_zoo.training.views import ViewMeta, correspondence_grid, region_correspondence
 
-GOLDEN = Path(__file__).resolve().parents[1] / "data" / "goldens" / "sarl" / "io.safetensors"
+from ..conftest import GOLDENS_DIR
+
+GOLDEN = GOLDENS_DIR / "sarl" / "io.safetensors"
 
 
 @pytest.fixture(scope="module")

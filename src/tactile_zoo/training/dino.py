@@ -1,4 +1,4 @@
-"""Sparsh adaptation: continue DINO self-distillation from the released weights.
+"""Task ``sparsh``: Sparsh adaptation, continuing DINO self-distillation from released weights.
 
 Student and teacher are the Sparsh ViT (:class:`~tactile_zoo.encoders.sparsh.SparshEncoder`)
 with a DINO head each; the teacher is an EMA (``m = 0.998``, Sparsh's setting) of the student.
@@ -33,10 +33,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..encoders.sparsh import PATCH_SIZE, SparshEncoder, sparsh_sincos_table
+from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
-from .frames import TactileFrames
-from .runner import PretrainObjective
+from .encoder_task import EncoderPretrainTask, PretrainObjective
 
 
 @dataclass
@@ -203,12 +203,10 @@ class DINOObjective(PretrainObjective):
         self.default_weight_decay = cfg.weight_decay
 
     def input_pipeline(
-        self, frames: TactileFrames, num_background_frames: int = 50
+        self, color_order: str, frame_hw: tuple[int, int], num_background_frames: int = 50
     ) -> TactilePipeline:
         return for_encoder(
-            self.encoder,
-            color_order=frames.color_order,
-            num_background_frames=num_background_frames,
+            self.encoder, color_order=color_order, num_background_frames=num_background_frames
         )
 
     def prepare(self, x: torch.Tensor, generator: torch.Generator) -> tuple[object, ...]:
@@ -283,10 +281,32 @@ class DINOObjective(PretrainObjective):
                 p_t.mul_(mu).add_(p_o.detach(), alpha=1.0 - mu)
 
 
+class DINOTask(EncoderPretrainTask):
+    """Task ``sparsh``: DINO continuation from the released weights (or ``init``).
+
+    ``encoder_kwargs: {pretrained: false}`` starts from random weights instead; with ``init``
+    the hub weights are not fetched.
+    """
+
+    name = "sparsh"
+    encoders = ("sparsh", "sparsh_small", "sparsh_base")
+    objective_config_class = DINOObjectiveConfig
+
+    def build_objective(self) -> DINOObjective:
+        c = self.config
+        kwargs = dict(c.encoder_kwargs)
+        pretrained = bool(kwargs.pop("pretrained", c.init is None))
+        encoder = create_encoder(
+            self.encoder_name, pretrained=pretrained and c.init is None, checkpoint=c.init, **kwargs
+        )
+        return DINOObjective(encoder, self.objective_config())
+
+
 __all__ = [
     "DINOHead",
     "DINOObjective",
     "DINOObjectiveConfig",
+    "DINOTask",
     "register_embedding",
     "sample_block_masks",
 ]

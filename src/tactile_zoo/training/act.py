@@ -1,0 +1,261 @@
+"""Task ``act``: train an :class:`~tactile_zoo.act.ACTPolicy` on episode files.
+
+The policy is ``tactile_zoo.build(encoder, fusion, ...)`` + ACT, normalised with the training
+episodes' statistics, optimised with AdamW over the policy's parameter groups (lr 1e-5,
+backbone 1e-5, weight decay 1e-4 by default) and clipped at its ``grad_clip_norm``; held-out
+episodes are validated every ``val_every`` steps. The export is the policy's
+``save_pretrained`` folder (``ACTPolicy.from_pretrained(run / "export")``).
+
+Data parallel: ACT's L1 is ``sum over valid entries / number of valid entries`` of the local
+batch, so plain DDP averaging would weight each rank's padded windows differently from one
+process. When the loss is the L1 alone (no CVAE or ``kl_weight = 0``) the local loss is scaled
+by ``n_valid_rank * W / n_valid_global``, which makes the averaged gradient exactly that of the
+global L1; with the CVAE the ranks' means are averaged as usual.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from ..act import ACTConfig, ACTPolicy
+from ..constants import ACTION_PAD_KEY, WEIGHTS_NAME
+from ..data.dataset import EpisodeDataset
+from ..data.hdf5 import list_episodes, read_episode_info
+from ..data.samplers import EpochSampler
+from ..hub import load_state_dict_strict
+from ..observation import build
+from ..transforms import for_encoder
+from .distributed import DistContext
+from .task import TrainingTask
+
+
+@dataclass
+class ACTTaskConfig:
+    """Settings of task ``act`` (the runtime's settings are :class:`~.config.RunConfig`).
+
+    Attributes:
+        dataset: Folder of episode files (``*.hdf5``).
+        encoder: Tactile encoder name, or ``None`` for the vision-only baseline.
+        fusion: Fusion name (ignored without an encoder).
+        cameras: Cameras to use (default: all in the episodes).
+        tactile_sensors: Tactile sensors to use (default: all in the episodes).
+        encoder_kwargs: Architecture overrides of the tactile encoder.
+        fusion_kwargs: Extra fusion arguments (e.g. ``checkpoint`` of a CLIP-pretrained fusion).
+        vision_pretrained: ImageNet initialisation of the camera ResNet-18 (the study: yes).
+        tactile_pretrained: Load the tactile encoder's released weights.
+        tactile_checkpoint: Or load the tactile encoder from this local checkpoint.
+        cache_dir: Hugging Face cache for pretrained weights.
+        policy: :class:`~tactile_zoo.act.ACTConfig` fields (``chunk_size``, ``lr``,
+            ``backbone_lr``, ``weight_decay``, ``grad_clip_norm``, ...); ``dim_model`` is also
+            the observation encoder's width.
+        val_episodes: Held-out episodes: a count (chosen with the run's seed) or explicit indices
+            into the sorted episode list; 0 disables validation.
+        val_samples: Windows of the held-out episodes used per validation (evenly spaced).
+        num_background_frames: Blank frames at each episode start averaged into the tactile
+            background.
+        ddp_find_unused_parameters: Passed to DDP; ``None`` = ``not policy.use_vae`` (without
+            the CVAE the latent projection gets no gradient).
+    """
+
+    dataset: str
+    encoder: str | None = None
+    fusion: str = "concat"
+    cameras: list[str] | None = None
+    tactile_sensors: list[str] | None = None
+    encoder_kwargs: dict[str, Any] = field(default_factory=dict)
+    fusion_kwargs: dict[str, Any] = field(default_factory=dict)
+    vision_pretrained: bool = True
+    tactile_pretrained: bool = False
+    tactile_checkpoint: str | None = None
+    cache_dir: str | None = None
+    policy: dict[str, Any] = field(default_factory=dict)
+    val_episodes: int | list[int] = 1
+    val_samples: int = 256
+    num_background_frames: int = 50
+    ddp_find_unused_parameters: bool | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.val_episodes, int) and self.val_episodes < 0:
+            raise ValueError(f"val_episodes must be >= 0, got {self.val_episodes}")
+        if self.val_samples < 0 or self.num_background_frames <= 0:
+            raise ValueError(
+                "val_samples must be >= 0 and num_background_frames > 0, got "
+                f"{self.val_samples} and {self.num_background_frames}"
+            )
+        self.act_config()  # fail on a bad policy override now, not after indexing the data
+
+    def act_config(self) -> ACTConfig:
+        """The :class:`ACTConfig` built from :attr:`policy`."""
+        try:
+            return ACTConfig.from_dict(dict(self.policy))
+        except TypeError as err:
+            raise ValueError(f"policy: {err}") from err
+
+
+def split_episodes(
+    paths: Sequence[Path], val_episodes: int | Sequence[int], seed: int
+) -> tuple[list[Path], list[Path]]:
+    """``(training, held-out)`` episode files: a seeded random count or explicit indices."""
+    n = len(paths)
+    if isinstance(val_episodes, int):
+        if val_episodes >= n:
+            raise ValueError(f"val_episodes={val_episodes} leaves no training episode out of {n}")
+        gen = torch.Generator().manual_seed(seed)
+        held = sorted(torch.randperm(n, generator=gen)[:val_episodes].tolist())
+    else:
+        held = sorted({int(i) for i in val_episodes})
+        bad = [i for i in held if not 0 <= i < n]
+        if bad:
+            raise ValueError(f"val_episodes indices {bad} out of range for {n} episodes")
+        if len(held) == n:
+            raise ValueError("val_episodes holds out every episode; nothing is left to train on")
+    return [p for i, p in enumerate(paths) if i not in held], [paths[i] for i in held]
+
+
+def build_policy(
+    config: ACTTaskConfig, train_paths: Sequence[Path], val_paths: Sequence[Path] = ()
+) -> tuple[ACTPolicy, EpisodeDataset, EpisodeDataset | None]:
+    """The policy of ``config`` and its training / validation datasets, whose tactile streams
+    get that policy's encoder pipeline."""
+    if not train_paths:
+        raise ValueError("build_policy needs at least one training episode")
+    info = read_episode_info(train_paths[0])
+    cameras = list(config.cameras) if config.cameras is not None else list(info.cameras)
+    sensors = (
+        list(config.tactile_sensors) if config.tactile_sensors is not None else list(info.tactile)
+    )
+    act = config.act_config()
+    obs_encoder = build(
+        config.encoder,
+        config.fusion,
+        cameras=cameras,
+        tactile_sensors=sensors,
+        dim=act.dim_model,
+        vision_pretrained=config.vision_pretrained,
+        tactile_pretrained=config.tactile_pretrained,
+        tactile_checkpoint=config.tactile_checkpoint,
+        encoder_kwargs=config.encoder_kwargs,
+        fusion_kwargs=config.fusion_kwargs,
+        cache_dir=config.cache_dir,
+    )
+    tactile = obs_encoder.tactile_encoder
+    common: dict[str, Any] = {
+        "chunk_size": act.chunk_size,
+        "cameras": cameras,
+        "tactile_sensors": sensors if tactile is not None else None,
+        "tactile_transform": None
+        if tactile is None
+        else functools.partial(
+            for_encoder, tactile, num_background_frames=config.num_background_frames
+        ),
+    }
+    train_ds = EpisodeDataset(list(train_paths), **common)
+    val_ds = EpisodeDataset(list(val_paths), **common) if val_paths else None
+    policy = ACTPolicy(
+        act, obs_encoder, action_dim=train_ds.action_dim, state_dim=train_ds.state_dim
+    )
+    return policy, train_ds, val_ds
+
+
+class ACTTask(TrainingTask):
+    """Task ``act`` (see the module docstring)."""
+
+    name = "act"
+    config_class = ACTTaskConfig
+
+    def setup(self, ctx: DistContext, *, batch_size: int, seed: int) -> None:
+        super().setup(ctx, batch_size=batch_size, seed=seed)
+        paths = list_episodes(self.config.dataset)
+        if not paths:
+            raise ValueError(f"no episode files (*.hdf5) in {self.config.dataset}")
+        train_paths, val_paths = split_episodes(paths, self.config.val_episodes, seed)
+        self.policy, self.train_ds, self.val_ds = build_policy(self.config, train_paths, val_paths)
+        self.policy.set_normalization(self.train_ds.stats())
+        act = self.policy.config
+        self.find_unused_parameters = (
+            not act.use_vae
+            if self.config.ddp_find_unused_parameters is None
+            else self.config.ddp_find_unused_parameters
+        )
+
+    @property
+    def default_grad_clip(self) -> float | None:
+        return self.policy.config.grad_clip_norm
+
+    def describe(self) -> str:
+        c = self.config
+        what = "vision-only" if c.encoder is None else f"{c.encoder}+{c.fusion}"
+        val = 0 if self.val_ds is None else self.val_ds.num_episodes
+        return (
+            f"ACT {what}: {len(self.train_ds)} windows of {self.train_ds.num_episodes} episodes, "
+            f"{val} held out"
+        )
+
+    def dataset(self) -> EpisodeDataset:
+        return self.train_ds
+
+    def step_sampler(self) -> EpochSampler:
+        return EpochSampler(len(self.train_ds), self.batch_size, seed=self.seed)
+
+    def param_groups(self) -> list[dict[str, Any]]:
+        return self.policy.param_groups()
+
+    def forward(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        loss, parts = self.policy(batch)
+        act, ctx = self.policy.config, self.ctx
+        if ctx is None or not ctx.enabled or (act.use_vae and act.kl_weight > 0):
+            return loss, parts
+        valid = (~batch[ACTION_PAD_KEY]).sum().to(torch.float64).reshape(1)
+        total = ctx.all_reduce_sum(valid.clone())
+        scale = (valid * ctx.world_size / total.clamp_min(1)).to(loss.dtype).squeeze(0)
+        return loss * scale, parts
+
+    @torch.no_grad()
+    def validate(self) -> dict[str, float] | None:
+        """Mean L1 (z = 0, eval mode) over evenly spaced held-out windows, all ranks together."""
+        if self.val_ds is None or self.ctx is None:
+            return None
+        ctx, ds = self.ctx, self.val_ds
+        n = min(self.config.val_samples or len(ds), len(ds))
+        indices = np.linspace(0, len(ds) - 1, n).round().astype(np.int64).tolist()
+        mine = indices[ctx.rank :: ctx.world_size]
+        per_batch = max(1, self.batch_size // ctx.world_size)
+        totals = torch.zeros(2, dtype=torch.float64, device=ctx.device)
+        was_training = self.policy.training
+        self.policy.eval()
+        # Validation draws no random numbers from the training streams.
+        with torch.random.fork_rng(devices=[ctx.device] if ctx.device.type == "cuda" else []):
+            for batch in DataLoader(ds, batch_size=per_batch, sampler=mine):
+                batch = {k: v.to(ctx.device) for k, v in batch.items()}
+                loss, _ = self.policy(batch)
+                valid = float((~batch[ACTION_PAD_KEY]).sum())
+                totals[0] += float(loss) * valid
+                totals[1] += valid
+        self.policy.train(was_training)
+        ctx.all_reduce_sum(totals)
+        return {"val_loss": float(totals[0] / totals[1].clamp_min(1))}
+
+    def export(self, directory: Path) -> None:
+        self.policy.save_pretrained(directory)
+
+    def training_state(self) -> dict[str, Any]:
+        return {}  # the weights are the checkpoint's model/ folder
+
+    def load_training_state(self, state: Mapping[str, Any], model_dir: Path) -> None:
+        from safetensors.torch import load_file
+
+        weights = load_file(str(model_dir / WEIGHTS_NAME), device="cpu")
+        load_state_dict_strict(self.policy, weights, source=str(model_dir))
+
+    def close(self) -> None:
+        for ds in (getattr(self, "train_ds", None), getattr(self, "val_ds", None)):
+            if ds is not None:
+                ds.close()
