@@ -69,16 +69,7 @@ def encoder_fusion_table(
     frame = load_digit_frame()
     gen = torch.Generator().manual_seed(0)
     cameras = {CAMERA_PREFIX + c: torch.rand(1, 3, *CAMERA_HW, generator=gen) for c in CAMERAS}
-    header = [
-        "encoder",
-        "fusion",
-        "tactile in",
-        "tactile tokens",
-        "fused tokens",
-        "params",
-        "trainable",
-        "ms/step",
-    ]
+    header = "encoder|fusion|tactile in|tactile tokens|fused tokens|params|trainable|ms/step"
     rows = []
     seen: dict[tuple[type, str], str] = {}
     torch.manual_seed(0)
@@ -113,24 +104,19 @@ def encoder_fusion_table(
             with torch.inference_mode():
                 tokens, _ = model(obs)
                 ms = median_latency_ms(lambda model=model, obs=obs: model(obs))
-            rows.append(
-                [
-                    enc_name,
-                    fusion_name,
-                    "x".join(str(s) for s in tactile.shape[1:]),
-                    "x".join(str(s) for s in tactile_tokens[1:]),
-                    "x".join(str(s) for s in tokens.shape[1:]),
-                    f"{count_parameters(model) / 1e6:.2f}M",
-                    f"{count_parameters(model, trainable_only=True) / 1e6:.2f}M",
-                    f"{ms:.1f}",
-                ]
-            )
+            shapes = [
+                "x".join(map(str, s[1:])) for s in (tactile.shape, tactile_tokens, tokens.shape)
+            ]
+            sizes = [
+                f"{count_parameters(model, trainable) / 1e6:.2f}M" for trainable in (False, True)
+            ]
+            rows.append([enc_name, fusion_name, *shapes, *sizes, f"{ms:.1f}"])
     write(
         f"Observation encoders on the bundled DIGIT frame ({DIGIT_BACKGROUND}, MIT, tacto) for "
         f"sensors {SENSORS}, synthetic {CAMERA_HW[0]}x{CAMERA_HW[1]} images for cameras {CAMERAS}; "
         f"batch 1, fp32, {torch.get_num_threads()} CPU threads:\n"
     )
-    write(format_table(header, rows) + "\n")
+    write(format_table(header.split("|"), rows) + "\n")
 
 
 def act_demo(write: Callable[[str], None], *, steps: int = 150, num_episodes: int = 6) -> None:
@@ -221,9 +207,6 @@ def act_demo(write: Callable[[str], None], *, steps: int = 150, num_episodes: in
         f"tactile preprocessing {statistics.median(step_ms):.1f} ms median, "
         f"{step_ms[int(0.9 * (len(step_ms) - 1))]:.1f} ms p90 per step\n"
     )
-
-
-# --------------------------------------------------------------------------- closed-loop replay in the synthetic scene
 
 
 @dataclass

@@ -78,9 +78,6 @@ def _abbrev(items: list[str], limit: int = 25) -> str:
     return head if len(items) <= limit else f"{head}, ... (+{len(items) - limit} more)"
 
 
-# --------------------------------------------------------------------------- state dicts
-
-
 def read_state_dict(path: str | Path) -> StateDict:
     """Read a flat ``{key: tensor}`` state dict from a safetensors or pickle checkpoint.
 
@@ -157,9 +154,6 @@ def load_state_dict_strict(
     module.load_state_dict(loadable, strict=False)
 
 
-# --------------------------------------------------------------------------- hub sources
-
-
 @dataclass(frozen=True)
 class WeightSource:
     """Where a component's released weights live on the Hugging Face hub.
@@ -217,23 +211,13 @@ def _hub_download(
 
 def resolve_weight_source(source: WeightSource, *, cache_dir: str | Path | None = None) -> Path:
     """Fetch (or find in the cache) every file of ``source``; return the local ``entry`` path."""
-    local_files = [
-        _hub_download(
-            source.repo_id,
-            f,
-            revision=source.revision,
-            repo_type=source.repo_type,
-            cache_dir=cache_dir,
-        )
-        for f in source.files
-    ]
+    opts = {"revision": source.revision, "repo_type": source.repo_type, "cache_dir": cache_dir}
+    local_files = [_hub_download(source.repo_id, f, **opts) for f in source.files]
     entry = source.entry or source.files[0]
     # hf_hub_download returns <snapshot>/<file>; the snapshot root is shared by all files.
     snapshot_root = Path(str(local_files[0])[: -len(source.files[0])])
     return snapshot_root / entry
 
-
-# --------------------------------------------------------------------------- saved folders
 
 #: Builds the (unloaded) module a ``config.json`` mapping describes.
 ConfigBuilder = Callable[[Mapping[str, Any]], nn.Module]
@@ -325,6 +309,9 @@ def load_pretrained(
         module, load_file(str(weights_path), device="cpu"), strict=strict, source=str(weights_path)
     )
     logger.info("loaded %s %r from %s", cfg["kind"], cfg["name"], weights_path)
+    for part in module.modules():  # every component inside now holds saved weights too
+        if isinstance(part, PretrainedMixin):
+            part.weights_source = str(weights_path)
     return module
 
 
@@ -342,9 +329,6 @@ def to_jsonable(value: Any) -> Any:
         f"cannot store argument of type {type(value).__name__} in config.json; "
         "pass JSON-compatible values (numbers, strings, lists, dicts)"
     )
-
-
-# --------------------------------------------------------------------------- constructor records
 
 
 def _recording(init: Callable[..., None]) -> Callable[..., None]:
@@ -402,6 +386,10 @@ class PretrainedMixin:
     key names (like timm's ``checkpoint_filter_fn``), or :meth:`read_checkpoint` for
     multi-file layouts.
     """
+
+    #: Where the weights came from (a file, folder or hub path), ``None`` while they are the
+    #: random initialisation: the guard against training on a frozen random encoder reads it.
+    weights_source: str | None = None
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -517,4 +505,7 @@ class PretrainedMixin:
         else:
             state_dict = self.read_checkpoint(path)
         load_state_dict_strict(self, state_dict, strict=strict, source=str(path))
+        for part in self.modules():
+            if isinstance(part, PretrainedMixin):
+                part.weights_source = str(path)
         logger.info("loaded checkpoint %s into %s", path, type(self).__name__)

@@ -15,6 +15,7 @@ sensors, which is what makes a policy step cheap.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -68,9 +69,8 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
             raise ValueError("ObservationEncoder needs at least one camera")
         if len(set(cameras)) != len(cameras) or len(set(tactile_sensors)) != len(tactile_sensors):
             raise ValueError(f"duplicate camera or sensor names: {cameras}, {tactile_sensors}")
-        if (tactile_encoder is None) != (fusion is None) or (tactile_encoder is None) != (
-            not tactile_sensors
-        ):
+        vision_only = tactile_encoder is None
+        if (fusion is None) != vision_only or bool(tactile_sensors) == vision_only:
             raise ValueError(
                 "a tactile encoder, a fusion and at least one tactile sensor go together "
                 f"(got encoder={type(tactile_encoder).__name__}, fusion={type(fusion).__name__}, "
@@ -83,12 +83,8 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
         self.camera_proj = nn.Conv2d(self.camera_encoder.embed_dim, dim, kernel_size=1)
         self.tactile_encoder = tactile_encoder
         self.fusion = fusion
-        self.register_buffer(
-            "image_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False
-        )
-        self.register_buffer(
-            "image_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False
-        )
+        for name, values in (("image_mean", IMAGENET_MEAN), ("image_std", IMAGENET_STD)):
+            self.register_buffer(name, torch.tensor(values).view(1, 3, 1, 1), persistent=False)
         self._layout_cache: dict[tuple[Any, ...], tuple[torch.Tensor, dict[str, slice]]] = {}
         self.token_groups: dict[str, slice] = {}
         if self.tactile_frozen:
@@ -118,8 +114,6 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
             self.tactile_encoder.eval()
         return self
 
-    # ------------------------------------------------------------------ input keys
-
     @property
     def input_keys(self) -> tuple[str, ...]:
         """Observation keys ``forward`` reads."""
@@ -138,8 +132,6 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
             )
         return obs[key]
 
-    # ------------------------------------------------------------------ forward
-
     def forward(self, obs: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """Encode one batch of observations.
 
@@ -154,14 +146,11 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
         """
         if not isinstance(obs, Mapping):
             raise TypeError(f"observation must be a mapping of tensors, got {type(obs).__name__}")
-        first = CAMERA_PREFIX + self.cameras[0]
-        batch = check_images(self._require(obs, first), first, channels=3).shape[0]
-        images = [
-            check_images(
-                self._require(obs, CAMERA_PREFIX + c), CAMERA_PREFIX + c, channels=3, batch=batch
-            )
-            for c in self.cameras
-        ]
+        images: list[torch.Tensor] = []
+        for key in (CAMERA_PREFIX + c for c in self.cameras):
+            b = images[0].shape[0] if images else None  # the first camera sets the batch size
+            images.append(check_images(self._require(obs, key), key, channels=3, batch=b))
+        batch = images[0].shape[0]
         visual, camera_grids = self._encode_cameras(images)
         if self.tactile_encoder is None:
             tokens, tactile_layout = visual, None
@@ -206,12 +195,10 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
     ) -> tuple[torch.Tensor, tuple[int, int, tuple[int, int] | None]]:
         assert self.tactile_encoder is not None
         spec = self.tactile_encoder.input_spec
-        frames = []
-        for s in self.tactile_sensors:
-            key = TACTILE_PREFIX + s
-            frames.append(
-                check_images(self._require(obs, key), key, channels=spec.channels, batch=batch)
-            )
+        frames = [
+            check_images(self._require(obs, key), key, channels=spec.channels, batch=batch)
+            for key in (TACTILE_PREFIX + s for s in self.tactile_sensors)
+        ]
         hw = tuple(frames[0].shape[-2:])
         for s, f in zip(self.tactile_sensors, frames, strict=True):
             if tuple(f.shape[-2:]) != hw:
@@ -220,10 +207,7 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
                     f"same size; expected {hw}, got {tuple(f.shape[-2:])}"
                 )
         x = frames[0] if len(frames) == 1 else torch.cat(frames)
-        if self.tactile_frozen:
-            with torch.no_grad():
-                out = self.tactile_encoder(x)
-        else:
+        with torch.no_grad() if self.tactile_frozen else contextlib.nullcontext():
             out = self.tactile_encoder(x)
         n_sensors, (_, n_tok, d) = len(frames), out.shape
         tactile = (
@@ -253,12 +237,9 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
         if tactile is not None:
             n_tok, n_prefix, grid = tactile
             if grid is not None and grid[0] * grid[1] + n_prefix == n_tok:
-                sensor_pos = torch.cat(
-                    (
-                        torch.zeros(n_prefix, self.dim, device=device),
-                        sine_2d(*grid, self.dim, device=device),
-                    )
-                )
+                # Prefix tokens (CLS, registers) carry no position.
+                prefix = torch.zeros(n_prefix, self.dim, device=device)
+                sensor_pos = torch.cat((prefix, sine_2d(*grid, self.dim, device=device)))
             else:
                 sensor_pos = sine_1d(n_tok, self.dim, device=device)
             for s in self.tactile_sensors:
@@ -325,15 +306,10 @@ def build(
             **encoder_kwargs,
         )
         sensors = tuple(tactile_sensors)
-        fusion_module = create_fusion(
-            fusion,
-            **{
-                "dim": dim,
-                "tactile_dim": tactile_encoder.embed_dim,
-                "num_tactile_sensors": len(sensors),
-                **fusion_kwargs,
-            },
+        dims = dict(
+            dim=dim, tactile_dim=tactile_encoder.embed_dim, num_tactile_sensors=len(sensors)
         )
+        fusion_module = create_fusion(fusion, **{**dims, **fusion_kwargs})
     module = ObservationEncoder(
         cameras=cameras,
         tactile_sensors=sensors,

@@ -13,6 +13,8 @@ from typing import Literal, Protocol, runtime_checkable
 import torch
 from torch import nn
 
+from .validation import check_positive_int
+
 ColorOrder = Literal["RGB", "BGR"]
 
 
@@ -52,8 +54,7 @@ class InputSpec:
     resize_shorter: int | None = None
 
     def __post_init__(self) -> None:
-        if self.channels <= 0:
-            raise ValueError(f"InputSpec.channels must be positive, got {self.channels}")
+        check_positive_int(self.channels, "InputSpec.channels")
         if len(self.size) != 2 or min(self.size) <= 0:
             raise ValueError(f"InputSpec.size must be (H, W) with H, W > 0, got {self.size}")
         low, high = self.value_range
@@ -142,8 +143,14 @@ _ENCODER_MEMBERS = (
 _FUSION_MEMBERS = ("dim", "tactile_dim", "uses_gripper_state", "output_tokens")
 
 
-def _missing(obj: object, members: tuple[str, ...]) -> list[str]:
-    return [m for m in members if not hasattr(obj, m)]
+def _check_members(obj: object, name: str, protocol: str, members: tuple[str, ...]) -> None:
+    if not isinstance(obj, nn.Module):
+        raise TypeError(f"{name} must be a torch.nn.Module, got {type(obj).__name__}")
+    missing = [m for m in members if not hasattr(obj, m)]
+    if missing:
+        raise TypeError(
+            f"{name} ({type(obj).__name__}) does not satisfy {protocol}: missing {missing}"
+        )
 
 
 def check_encoder(obj: object, name: str = "encoder") -> TactileEncoder:
@@ -152,13 +159,7 @@ def check_encoder(obj: object, name: str = "encoder") -> TactileEncoder:
     Raises:
         TypeError: naming every missing member or wrongly typed attribute.
     """
-    if not isinstance(obj, nn.Module):
-        raise TypeError(f"{name} must be a torch.nn.Module, got {type(obj).__name__}")
-    missing = _missing(obj, _ENCODER_MEMBERS)
-    if missing:
-        raise TypeError(
-            f"{name} ({type(obj).__name__}) does not satisfy TactileEncoder: missing {missing}"
-        )
+    _check_members(obj, name, "TactileEncoder", _ENCODER_MEMBERS)
     if not isinstance(obj.input_spec, InputSpec):
         raise TypeError(
             f"{name}.input_spec must be an InputSpec, got {type(obj.input_spec).__name__}"
@@ -179,11 +180,7 @@ def check_fusion(obj: object, name: str = "fusion") -> Fusion:
     Raises:
         TypeError: naming every missing member.
     """
-    if not isinstance(obj, nn.Module):
-        raise TypeError(f"{name} must be a torch.nn.Module, got {type(obj).__name__}")
-    missing = _missing(obj, _FUSION_MEMBERS)
-    if missing:
-        raise TypeError(f"{name} ({type(obj).__name__}) does not satisfy Fusion: missing {missing}")
+    _check_members(obj, name, "Fusion", _FUSION_MEMBERS)
     for attr in ("dim", "tactile_dim"):
         value = getattr(obj, attr)
         if not isinstance(value, int) or value <= 0:

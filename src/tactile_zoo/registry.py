@@ -259,8 +259,6 @@ def _load_weights(
     model.load_checkpoint(checkpoint, strict=strict)
 
 
-# --------------------------------------------------------------------------- saved kinds
-
 Factory = Callable[[str, dict[str, Any]], nn.Module]
 
 

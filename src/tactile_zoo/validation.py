@@ -23,14 +23,31 @@ def check_tensor(x: object, name: str) -> torch.Tensor:
     return x
 
 
+def check_positive_int(value: object, name: str) -> int:
+    """``value`` must be an ``int`` (not a bool) above zero; raises ``ValueError`` otherwise."""
+    if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
+    return value
+
+
+def check_image_size(
+    value: int | Sequence[int], name: str, multiple_of: int = 1
+) -> tuple[int, int]:
+    """An ``int`` or an ``(H, W)`` pair -> ``(H, W)``, both positive multiples of ``multiple_of``."""
+    size = (value, value) if isinstance(value, int) else value
+    if len(size) != 2:
+        raise ValueError(f"{name} must be (H, W), got {value!r}")
+    hw = (int(size[0]), int(size[1]))
+    if min(hw) <= 0 or hw[0] % multiple_of or hw[1] % multiple_of:
+        raise ValueError(f"{name} must be positive multiples of {multiple_of}, got {hw}")
+    return hw
+
+
 def check_float(x: torch.Tensor, name: str) -> None:
     """``x`` must hold floating-point values (uint8 frames must be preprocessed first)."""
     if not torch.is_floating_point(x):
-        hint = (
-            " (raw uint8 frames must go through tactile_zoo.transforms first)"
-            if x.dtype == torch.uint8
-            else ""
-        )
+        hint = " (raw uint8 frames must go through tactile_zoo.transforms first)"
+        hint = hint if x.dtype == torch.uint8 else ""
         raise TypeError(f"{name}: expected a floating-point tensor, got dtype {x.dtype}{hint}")
 
 
@@ -51,16 +68,10 @@ def check_images(
     batch: int | None = None,
     finite: bool = True,
 ) -> torch.Tensor:
-    """Validate an image batch ``(B, C, H, W)``.
+    """Validate a non-empty float image batch ``(B, C, H, W)`` named ``name`` in messages.
 
-    Args:
-        x: The tensor to check.
-        name: Name used in error messages (e.g. ``"observation.tactile.left"``).
-        channels: Required ``C``, if any.
-        size: Required ``(H, W)``, if any.
-        multiple_of: ``H`` and ``W`` must be multiples of this (patch size), if given.
-        batch: Required ``B``, if any.
-        finite: Also reject NaN/inf values.
+    ``channels``, ``size`` ``(H, W)`` and ``batch`` are required values when given;
+    ``multiple_of`` (a patch size) must divide ``H`` and ``W``; ``finite`` rejects NaN/inf.
     """
     x = check_tensor(x, name)
     if x.dim() != 4:
@@ -96,12 +107,7 @@ def check_images(
 
 
 def check_tokens(
-    x: object,
-    name: str,
-    *,
-    dim: int | None = None,
-    batch: int | None = None,
-    finite: bool = True,
+    x: object, name: str, *, dim: int | None = None, batch: int | None = None, finite: bool = True
 ) -> torch.Tensor:
     """Validate a token batch ``(B, N, D)``."""
     x = check_tensor(x, name)

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+from ..validation import check_positive_int
+
 _ACTIVATIONS = ("relu", "gelu")
 
 
@@ -83,9 +85,7 @@ class ACTConfig:
             "n_decoder_layers",
             "latent_dim",
         ):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
-                raise ValueError(f"ACTConfig.{name} must be a positive int, got {value!r}")
+            check_positive_int(getattr(self, name), f"ACTConfig.{name}")
         if self.use_vae and self.n_vae_encoder_layers <= 0:
             raise ValueError(
                 "ACTConfig.n_vae_encoder_layers must be positive when use_vae is set, "

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import torch
 
-from ..validation import check_float, check_tensor
+from ..validation import check_float, check_positive_int, check_tensor
 
 
 class TemporalEnsembler:
@@ -35,10 +35,7 @@ class TemporalEnsembler:
     """
 
     def __init__(self, coeff: float, chunk_size: int) -> None:
-        if not isinstance(chunk_size, int) or chunk_size <= 0:
-            raise ValueError(
-                f"TemporalEnsembler: chunk_size must be a positive int, got {chunk_size!r}"
-            )
+        check_positive_int(chunk_size, "TemporalEnsembler: chunk_size")
         self.coeff = float(coeff)
         self.chunk_size = chunk_size
         k = chunk_size
@@ -112,18 +109,16 @@ class TemporalEnsembler:
             )
         if self._steps == 0:
             self._allocate(chunk)
-        else:
             assert self._buffers is not None
+            out = self._buffers[self._current]
+            out.copy_(chunk)
+        else:
+            assert self._buffers is not None and self._tables is not None
             if self._buffers[0].shape != chunk.shape:
                 raise ValueError(
                     "TemporalEnsembler.update: the chunk shape changed mid-episode from "
                     f"{tuple(self._buffers[0].shape)} to {tuple(chunk.shape)}; call reset() first"
                 )
-        assert self._buffers is not None and self._tables is not None
-        if self._steps == 0:
-            out = self._buffers[self._current]
-            out.copy_(chunk)
-        else:
             old = self._buffers[self._current]
             self._current ^= 1
             out = self._buffers[self._current]

@@ -11,7 +11,7 @@ Data flow of one forward (``B`` batch, ``N`` observation tokens, ``D = dim_model
     transformer decoder: zeros (B, k, D) with learned query positions, cross-attending to the
         encoder output --> final LayerNorm --> Linear(D, A) --> normalised actions (B, k, A)
 
-Positional embeddings are added to queries and keys, never to values (DETR / ACT). State and
+The transformer layers are in :mod:`.layers`, the deployment copy in :mod:`.deploy`. State and
 actions are normalised per dimension with dataset statistics stored as buffers, so a saved policy
 folder is deployable as is.
 """
@@ -22,317 +22,35 @@ import contextlib
 import copy
 import dataclasses
 import logging
-import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from ..constants import ACTION_KEY, ACTION_PAD_KEY, CAMERA_PREFIX, STATE_KEY, TACTILE_PREFIX
 from ..hub import PretrainedMixin, to_jsonable
-from ..observation import ObservationEncoder, build
+from ..observation import ObservationEncoder
 from ..pos_embed import sine_1d
 from ..registry import build_from_config, get_build_config, register_factory
-from ..validation import check_finite, check_flags, check_tensor, check_vector_batch
+from ..validation import (
+    check_finite,
+    check_flags,
+    check_float,
+    check_positive_int,
+    check_tensor,
+    check_vector_batch,
+)
 from .config import ACTConfig
+from .deploy import prepare_for_inference
 from .ensemble import TemporalEnsembler
+from .layers import MultiHeadAttention as MultiHeadAttention  # re-exported, its former home
+from .layers import TransformerDecoder, TransformerEncoder
 
 logger = logging.getLogger(__name__)
 
 KIND = "act_policy"
-
-
-# --------------------------------------------------------------------------- transformer
-
-
-class MultiHeadAttention(nn.Module):
-    """Multi-head attention on batch-first tensors through ``F.scaled_dot_product_attention``.
-
-    Parameters are laid out like ``nn.MultiheadAttention`` (``in_proj_weight (3D, D)``,
-    ``in_proj_bias (3D,)``, ``out_proj``), so parameter counts and initialisation match ACT's.
-    When the query and key inputs are the same tensor (self-attention, both ``x + pos``), their
-    projections run as one matmul.
-
-    ``forward(query (B, Nq, D), key (B, Nk, D), value (B, Nk, D), key_padding_mask (B, Nk) bool
-    or None, True = ignore) -> (B, Nq, D)``.
-    """
-
-    def __init__(self, dim: int, n_heads: int, dropout: float) -> None:
-        super().__init__()
-        self.dim = dim
-        self.n_heads = n_heads
-        self.head_dim = dim // n_heads
-        self.dropout = dropout
-        self.in_proj_weight = nn.Parameter(torch.empty(3 * dim, dim))
-        self.in_proj_bias = nn.Parameter(torch.zeros(3 * dim))
-        self.out_proj = nn.Linear(dim, dim)
-        nn.init.xavier_uniform_(self.in_proj_weight)
-        nn.init.zeros_(self.out_proj.bias)
-
-    def _split(self, x: torch.Tensor) -> torch.Tensor:
-        b, n, _ = x.shape
-        return x.view(b, n, self.n_heads, self.head_dim).transpose(1, 2)
-
-    def _project(
-        self, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        w, bias, d = self.in_proj_weight, self.in_proj_bias, self.dim
-        if query is key:
-            q, k = F.linear(query, w[: 2 * d], bias[: 2 * d]).chunk(2, dim=-1)
-        else:
-            q = F.linear(query, w[:d], bias[:d])
-            k = F.linear(key, w[d : 2 * d], bias[d : 2 * d])
-        v = F.linear(value, w[2 * d :], bias[2 * d :])
-        return self._split(q), self._split(k), self._split(v)
-
-    def _merge(self, x: torch.Tensor) -> torch.Tensor:
-        b, _, n, _ = x.shape
-        return self.out_proj(x.transpose(1, 2).reshape(b, n, self.dim))
-
-    def forward(
-        self,
-        query: torch.Tensor,
-        key: torch.Tensor,
-        value: torch.Tensor,
-        key_padding_mask: torch.Tensor | None = None,
-    ) -> torch.Tensor:
-        q, k, v = self._project(query, key, value)
-        mask = None if key_padding_mask is None else ~key_padding_mask[:, None, None, :]
-        out = F.scaled_dot_product_attention(
-            q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0
-        )
-        return self._merge(out)
-
-    def forward_with_weights(
-        self, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Explicit-softmax path for analysis: output ``(B, Nq, D)`` and attention probabilities
-        ``(B, heads, Nq, Nk)``, no dropout."""
-        q, k, v = self._project(query, key, value)
-        scores = (q.float() @ k.float().transpose(-2, -1)) / math.sqrt(self.head_dim)
-        probs = scores.softmax(dim=-1)
-        return self._merge((probs @ v.float()).to(v.dtype)), probs
-
-
-def _activation(name: str) -> Any:
-    return F.relu if name == "relu" else F.gelu
-
-
-class EncoderLayer(nn.Module):
-    """Transformer encoder layer (post-norm by default), positions on queries and keys only.
-
-    ``forward(x (B, N, D), pos (1 or B, N, D), key_padding_mask (B, N) or None) -> (B, N, D)``.
-    """
-
-    def __init__(self, config: ACTConfig) -> None:
-        super().__init__()
-        d = config.dim_model
-        self.self_attn = MultiHeadAttention(d, config.n_heads, config.dropout)
-        self.linear1 = nn.Linear(d, config.dim_feedforward)
-        self.linear2 = nn.Linear(config.dim_feedforward, d)
-        self.norm1 = nn.LayerNorm(d)
-        self.norm2 = nn.LayerNorm(d)
-        self.dropout = nn.Dropout(config.dropout)
-        self.dropout1 = nn.Dropout(config.dropout)
-        self.dropout2 = nn.Dropout(config.dropout)
-        self.activation = _activation(config.feedforward_activation)
-        self.pre_norm = config.pre_norm
-
-    def forward(
-        self, x: torch.Tensor, pos: torch.Tensor, key_padding_mask: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        skip = x
-        if self.pre_norm:
-            x = self.norm1(x)
-        qk = x + pos
-        x = skip + self.dropout1(self.self_attn(qk, qk, x, key_padding_mask))
-        if self.pre_norm:
-            skip = x
-            x = self.norm2(x)
-        else:
-            x = skip = self.norm1(x)
-        x = skip + self.dropout2(self.linear2(self.dropout(self.activation(self.linear1(x)))))
-        if not self.pre_norm:
-            x = self.norm2(x)
-        return x
-
-
-class TransformerEncoder(nn.Module):
-    """A stack of :class:`EncoderLayer`; a final LayerNorm only with pre-norm (as in ACT)."""
-
-    def __init__(self, config: ACTConfig, num_layers: int) -> None:
-        super().__init__()
-        self.layers = nn.ModuleList(EncoderLayer(config) for _ in range(num_layers))
-        self.norm: nn.Module = nn.LayerNorm(config.dim_model) if config.pre_norm else nn.Identity()
-
-    def forward(
-        self, x: torch.Tensor, pos: torch.Tensor, key_padding_mask: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        for layer in self.layers:
-            x = layer(x, pos, key_padding_mask)
-        return self.norm(x)
-
-
-class DecoderLayer(nn.Module):
-    """Transformer decoder layer: self-attention over the queries, cross-attention to the
-    encoder output, feed-forward; positions on queries and keys only.
-
-    ``forward(x (B, k, D), memory (B, N, D), query_pos (1, k, D), memory_pos (1, N, D))
-    -> (B, k, D)``.
-    """
-
-    def __init__(self, config: ACTConfig) -> None:
-        super().__init__()
-        d = config.dim_model
-        self.self_attn = MultiHeadAttention(d, config.n_heads, config.dropout)
-        self.cross_attn = MultiHeadAttention(d, config.n_heads, config.dropout)
-        self.linear1 = nn.Linear(d, config.dim_feedforward)
-        self.linear2 = nn.Linear(config.dim_feedforward, d)
-        self.norm1 = nn.LayerNorm(d)
-        self.norm2 = nn.LayerNorm(d)
-        self.norm3 = nn.LayerNorm(d)
-        self.dropout = nn.Dropout(config.dropout)
-        self.dropout1 = nn.Dropout(config.dropout)
-        self.dropout2 = nn.Dropout(config.dropout)
-        self.dropout3 = nn.Dropout(config.dropout)
-        self.activation = _activation(config.feedforward_activation)
-        self.pre_norm = config.pre_norm
-
-    def forward(
-        self,
-        x: torch.Tensor,
-        memory: torch.Tensor,
-        query_pos: torch.Tensor,
-        memory_pos: torch.Tensor,
-        *,
-        need_weights: bool = False,
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        skip = x
-        if self.pre_norm:
-            x = self.norm1(x)
-        qk = x + query_pos
-        x = skip + self.dropout1(self.self_attn(qk, qk, x))
-        if self.pre_norm:
-            skip = x
-            x = self.norm2(x)
-        else:
-            x = skip = self.norm1(x)
-        weights = None
-        if need_weights:
-            attn, weights = self.cross_attn.forward_with_weights(
-                x + query_pos, memory + memory_pos, memory
-            )
-        else:
-            attn = self.cross_attn(x + query_pos, memory + memory_pos, memory)
-        x = skip + self.dropout2(attn)
-        if self.pre_norm:
-            skip = x
-            x = self.norm3(x)
-        else:
-            x = skip = self.norm2(x)
-        x = skip + self.dropout3(self.linear2(self.dropout(self.activation(self.linear1(x)))))
-        if not self.pre_norm:
-            x = self.norm3(x)
-        return x, weights
-
-
-class TransformerDecoder(nn.Module):
-    """A stack of :class:`DecoderLayer` followed by a LayerNorm (always, as in ACT)."""
-
-    def __init__(self, config: ACTConfig) -> None:
-        super().__init__()
-        self.layers = nn.ModuleList(DecoderLayer(config) for _ in range(config.n_decoder_layers))
-        self.norm = nn.LayerNorm(config.dim_model)
-
-    def forward(
-        self,
-        x: torch.Tensor,
-        memory: torch.Tensor,
-        query_pos: torch.Tensor,
-        memory_pos: torch.Tensor,
-        *,
-        need_weights: bool = False,
-    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        weights = []
-        for layer in self.layers:
-            x, w = layer(x, memory, query_pos, memory_pos, need_weights=need_weights)
-            if w is not None:
-                weights.append(w)
-        return self.norm(x), weights
-
-
-# --------------------------------------------------------------------------- inference folding
-
-
-def _frozen_bn_affine(bn: nn.Module) -> tuple[torch.Tensor, torch.Tensor] | None:
-    """Per-channel ``(scale, shift)`` of a BatchNorm that no longer learns statistics, or None.
-
-    Covers torchvision's / timm's ``FrozenBatchNorm2d`` (buffers ``weight``, ``bias``,
-    ``running_mean``, ``running_var``) and ``nn.BatchNorm2d`` in eval mode.
-    """
-    if isinstance(bn, nn.BatchNorm2d):
-        if bn.training or bn.running_mean is None or bn.running_var is None:
-            return None
-        weight = bn.weight if bn.weight is not None else torch.ones_like(bn.running_var)
-        bias = bn.bias if bn.bias is not None else torch.zeros_like(bn.running_mean)
-    elif type(bn).__name__ == "FrozenBatchNorm2d" and hasattr(bn, "running_var"):
-        weight, bias = bn.weight, bn.bias
-    else:
-        return None
-    scale = weight * (bn.running_var + bn.eps).rsqrt()
-    return scale, bias - bn.running_mean * scale
-
-
-def _fused_conv(conv: nn.Conv2d, scale: torch.Tensor, shift: torch.Tensor) -> nn.Conv2d:
-    fused = copy.deepcopy(conv)
-    with torch.no_grad():
-        fused.weight.mul_(scale.view(-1, 1, 1, 1).to(fused.weight.dtype))
-        bias = shift if conv.bias is None else conv.bias * scale + shift
-        fused.bias = nn.Parameter(bias.to(fused.weight.dtype).clone())
-    return fused
-
-
-def fold_frozen_batchnorm(module: nn.Module) -> int:
-    """Fold every frozen BatchNorm that directly follows a convolution into that convolution.
-
-    ``y = bn(conv(x))`` becomes ``y = conv'(x)`` with ``W' = W * s`` and ``b' = b * s + t``
-    (``s = gamma / sqrt(var + eps)``, ``t = beta - mean * s``): one pass over each activation
-    instead of three. Pairs are found structurally: attributes ``convN`` / ``bnN`` of one module
-    (ResNet stems and blocks) and consecutive ``Conv2d, BatchNorm`` children of an
-    ``nn.Sequential`` (downsample branches). The BatchNorm becomes ``nn.Identity``. Changes
-    ``module`` in place (its state dict changes: use it for inference only); returns the number
-    of folded pairs.
-    """
-    folded = 0
-    for parent in list(module.modules()):
-        children = dict(parent.named_children())
-        pairs: list[tuple[str, str]] = []
-        if isinstance(parent, nn.Sequential):
-            names = list(children)
-            pairs += list(zip(names, names[1:], strict=False))
-        pairs += [
-            (name, "bn" + name[4:])
-            for name in children
-            if name.startswith("conv") and "bn" + name[4:] in children
-        ]
-        for conv_name, bn_name in pairs:
-            conv, bn = children[conv_name], children[bn_name]
-            if not isinstance(conv, nn.Conv2d) or isinstance(bn, nn.Identity):
-                continue
-            affine = _frozen_bn_affine(bn)
-            if affine is None or affine[0].numel() != conv.out_channels:
-                continue
-            setattr(parent, conv_name, _fused_conv(conv, *affine))
-            setattr(parent, bn_name, nn.Identity())
-            children[bn_name] = nn.Identity()
-            folded += 1
-    return folded
-
-
-# --------------------------------------------------------------------------- policy
 
 
 class ACTPolicy(PretrainedMixin, nn.Module):
@@ -358,11 +76,7 @@ class ACTPolicy(PretrainedMixin, nn.Module):
     """
 
     def __init__(
-        self,
-        config: ACTConfig,
-        obs_encoder: ObservationEncoder,
-        action_dim: int,
-        state_dim: int,
+        self, config: ACTConfig, obs_encoder: ObservationEncoder, action_dim: int, state_dim: int
     ) -> None:
         super().__init__()
         if not isinstance(config, ACTConfig):
@@ -372,9 +86,8 @@ class ACTPolicy(PretrainedMixin, nn.Module):
                 "obs_encoder must be an ObservationEncoder (from tactile_zoo.build), got "
                 f"{type(obs_encoder).__name__}"
             )
-        for name, value in (("action_dim", action_dim), ("state_dim", state_dim)):
-            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
-                raise ValueError(f"ACTPolicy: {name} must be a positive int, got {value!r}")
+        check_positive_int(action_dim, "ACTPolicy: action_dim")
+        check_positive_int(state_dim, "ACTPolicy: state_dim")
         if obs_encoder.dim != config.dim_model:
             raise ValueError(
                 f"ACTPolicy: the observation encoder emits dim={obs_encoder.dim} tokens but "
@@ -426,8 +139,6 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         # Set on copies from fused_for_inference(dtype=...): autocast dtype of the encoder part.
         self._low_precision: torch.dtype | None = None
 
-    # ------------------------------------------------------------------ normalisation
-
     def set_normalization(self, stats: Mapping[str, Mapping[str, torch.Tensor]]) -> None:
         """Store per-dimension statistics for state and action normalisation.
 
@@ -462,19 +173,16 @@ class ACTPolicy(PretrainedMixin, nn.Module):
                         f"{tuple(torch.as_tensor(entry[stat]).shape)}"
                     )
                 check_finite(value, f"normalisation stats[{key!r}][{stat!r}]")
-                if stat == "std":
-                    if bool((value < 0).any()):
-                        raise ValueError(
-                            f"normalisation stats[{key!r}]['std'] has negative entries"
-                        )
-                    value = value.clamp_min(self.config.std_floor)
-                staged.append((mean_buf if stat == "mean" else std_buf, value))
+                if stat == "mean":
+                    staged.append((mean_buf, value))
+                elif bool((value < 0).any()):
+                    raise ValueError(f"normalisation stats[{key!r}]['std'] has negative entries")
+                else:
+                    staged.append((std_buf, value.clamp_min(self.config.std_floor)))
         with torch.no_grad():
             for buf, value in staged:
                 buf.copy_(value)
             self.normalization_set.fill_(True)
-
-    # ------------------------------------------------------------------ input checks
 
     def _check_batch(self, batch: object, *, training: bool) -> torch.Tensor:
         """Validate ``batch``; return the state as ``(B, S)`` in the buffers' dtype."""
@@ -491,21 +199,17 @@ class ACTPolicy(PretrainedMixin, nn.Module):
             raise KeyError(
                 f"batch is missing {missing}; the policy reads {required}, got {sorted(batch)}"
             )
-        recorded = self.config.input_shapes
-        shapes = recorded
-        if shapes is None:
-            # First batch: its sizes become the policy's contract (saved with it).
-            shapes = {}
-            for key in image_keys:
-                x = check_tensor(batch[key], key)
+        first = self.config.input_shapes is None  # its sizes become the contract, saved with it
+        shapes = dict(self.config.input_shapes or {})
+        for key in image_keys:
+            x = check_tensor(batch[key], key)
+            if first:
                 if x.dim() != 4:
                     raise ValueError(
                         f"{key}: expected a 4-D image batch (B, C, H, W), got shape "
                         f"{tuple(x.shape)}"
                     )
                 shapes[key] = tuple(x.shape[1:])
-        for key in image_keys:
-            x = check_tensor(batch[key], key)
             expected = shapes.get(key)
             if expected is None:
                 raise ValueError(
@@ -518,7 +222,7 @@ class ACTPolicy(PretrainedMixin, nn.Module):
                 )
         b = batch[image_keys[0]].shape[0]
         state = check_vector_batch(batch[STATE_KEY], STATE_KEY, dim=self.state_dim, batch=b)
-        if recorded is None:
+        if first:
             self.config.input_shapes = shapes  # type: ignore[assignment]
         return state.to(self.state_mean.dtype)
 
@@ -532,8 +236,7 @@ class ACTPolicy(PretrainedMixin, nn.Module):
                 f"{ACTION_KEY}: expected shape ({b}, {k}, {a}) = (B, chunk_size, action_dim), "
                 f"got {tuple(action.shape)}"
             )
-        if not torch.is_floating_point(action):
-            raise TypeError(f"{ACTION_KEY}: expected a floating-point tensor, got {action.dtype}")
+        check_float(action, ACTION_KEY)
         check_finite(action, ACTION_KEY)
         pad = check_tensor(batch[ACTION_PAD_KEY], ACTION_PAD_KEY)
         if pad.shape != (b, k):
@@ -549,8 +252,6 @@ class ACTPolicy(PretrainedMixin, nn.Module):
             self._warned.add(key)
             logger.warning(message)
 
-    # ------------------------------------------------------------------ model
-
     def _encoder_inputs(
         self, latent_token: torch.Tensor, state_n: torch.Tensor, obs: Mapping[str, torch.Tensor]
     ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -560,36 +261,39 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         state_token = self.state_proj(state_n)[:, None]
         dtype = tokens.dtype
         x = torch.cat((latent_token.to(dtype), state_token.to(dtype), tokens), dim=1)
-        if torch.is_inference_mode_enabled():
-            key = ("enc_pos", obs_pos.data_ptr(), obs_pos.shape, self.pos_1d._version, dtype)
-            pos = self._inference_cache.get(key)
-            if pos is None:
-                pos = torch.cat((self.pos_1d[None].to(dtype), obs_pos.to(dtype)), dim=1)
-                self._inference_cache = {
-                    k: v for k, v in self._inference_cache.items() if k[0] != "enc_pos"
-                }
-                self._inference_cache[key] = pos
-        else:
-            pos = torch.cat((self.pos_1d[None].to(dtype), obs_pos.to(dtype)), dim=1)
+        pos = self._cached(
+            ("enc_pos", obs_pos.data_ptr(), obs_pos.shape, self.pos_1d._version, dtype),
+            lambda: torch.cat((self.pos_1d[None].to(dtype), obs_pos.to(dtype)), dim=1),
+            replace=True,
+        )
         return x, pos
 
     def _decoder_queries(self, b: int, like: torch.Tensor) -> torch.Tensor:
         """Zeros ``(B, k, D)``: ACT's decoder inputs (the queries carry only positions)."""
         shape = (b, self.config.chunk_size, self.config.dim_model)
+        return self._cached(
+            ("queries", shape, like.dtype, like.device), lambda: like.new_zeros(shape)
+        )
+
+    def _cached(
+        self, key: tuple[Any, ...], make: Callable[[], torch.Tensor], *, replace: bool = False
+    ) -> torch.Tensor:
+        """``make()``, kept under ``key`` in inference mode; ``replace`` first drops the entries
+        of the same kind (``key[0]``)."""
         if not torch.is_inference_mode_enabled():
-            return like.new_zeros(shape)
-        key = ("queries", shape, like.dtype, like.device)
-        zeros = self._inference_cache.get(key)
-        if zeros is None:
-            zeros = like.new_zeros(shape)
-            self._inference_cache[key] = zeros
-        return zeros
+            return make()
+        value = self._inference_cache.get(key)
+        if value is None:
+            value = make()
+            if replace:
+                self._inference_cache = {
+                    k: v for k, v in self._inference_cache.items() if k[0] != key[0]
+                }
+            self._inference_cache[key] = value
+        return value
 
     def _latent(
-        self,
-        state_n: torch.Tensor,
-        action_n: torch.Tensor | None,
-        pad: torch.Tensor | None,
+        self, state_n: torch.Tensor, action_n: torch.Tensor | None, pad: torch.Tensor | None
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         """Latent token ``(B, 1, D)`` and the posterior's ``(mu, logvar)`` ``(B, latent)``."""
         b = state_n.shape[0]
@@ -617,34 +321,21 @@ class ACTPolicy(PretrainedMixin, nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, list[torch.Tensor]]:
         """Normalised action chunk ``(B, k, A)``, ``mu``/``logvar`` and cross-attention maps."""
         state_n = (state - self.state_mean) / self.state_std
-        low = self._low_precision
-        context = (
-            torch.autocast(state.device.type, dtype=low)
-            if low is not None
-            else contextlib.nullcontext()
-        )
-        with context:
+        low, device = self._low_precision, state.device.type
+        plain = contextlib.nullcontext()
+        with plain if low is None else torch.autocast(device, dtype=low):
             latent_token, mu, logvar = self._latent(state_n, action_n, pad)
             x, pos = self._encoder_inputs(latent_token, state_n, batch)
             memory = self.encoder(x, pos)
         if low is not None:
             # The decoder and head (a few % of the FLOPs) regress the chunk in fp32, which
             # halves the deviation from fp32 actions.
-            with torch.autocast(state.device.type, enabled=False):
-                out, weights = self._decode_features(memory.float(), pos.float(), need_weights)
-                return self.action_head(out), mu, logvar, weights
-        out, weights = self._decode_features(memory, pos, need_weights)
-        return self.action_head(out), mu, logvar, weights
-
-    def _decode_features(
-        self, memory: torch.Tensor, pos: torch.Tensor, need_weights: bool
-    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        queries = self._decoder_queries(memory.shape[0], memory)
-        return self.decoder(
-            queries, memory, self.query_pos[None].to(memory.dtype), pos, need_weights=need_weights
-        )
-
-    # ------------------------------------------------------------------ public API
+            memory, pos = memory.float(), pos.float()
+        with plain if low is None else torch.autocast(device, enabled=False):
+            queries = self._decoder_queries(memory.shape[0], memory)
+            query_pos = self.query_pos[None].to(memory.dtype)
+            out, weights = self.decoder(queries, memory, query_pos, pos, need_weights=need_weights)
+            return self.action_head(out), mu, logvar, weights
 
     def forward(
         self, batch: Mapping[str, torch.Tensor]
@@ -744,22 +435,12 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         matches the saved format, so :meth:`forward` (training) and :meth:`save_pretrained`
         refuse to run on it; save the original policy instead.
         """
-        if dtype not in (None, torch.float32, torch.bfloat16, torch.float16):
-            raise ValueError(
-                f"fused_for_inference: dtype must be bfloat16, float16 or None, got {dtype}"
-            )
-        fused = copy.deepcopy(self)
-        fused.eval()
-        count = fold_frozen_batchnorm(fused.obs_encoder)
-        if channels_last:
-            fused.obs_encoder.to(memory_format=torch.channels_last)
+        fused = copy.deepcopy(self).eval()
+        count = prepare_for_inference(
+            fused.obs_encoder, fused.encoder, channels_last=channels_last, dtype=dtype
+        )
         fused.requires_grad_(False)
         if dtype is not None and dtype != torch.float32:
-            for part in (fused.obs_encoder, fused.encoder):
-                for module in part.modules():
-                    if isinstance(module, nn.Conv2d | nn.Linear | MultiHeadAttention):
-                        for param in module.parameters(recurse=False):
-                            param.data = param.data.to(dtype)
             fused._low_precision = dtype
         fused._inference_only = True
         fused.reset()
@@ -799,16 +480,12 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         for p in self.parameters():
             if p.requires_grad:
                 (backbone if id(p) in backbone_ids else rest).append(p)
-        groups = [
-            {"name": "policy", "params": rest, "lr": lr, "weight_decay": weight_decay},
-            {
-                "name": "backbone",
-                "params": backbone,
-                "lr": backbone_lr,
-                "weight_decay": weight_decay,
-            },
+        groups = (("policy", rest, lr), ("backbone", backbone, backbone_lr))
+        return [
+            {"name": name, "params": params, "lr": group_lr, "weight_decay": weight_decay}
+            for name, params, group_lr in groups
+            if params
         ]
-        return [g for g in groups if g["params"]]
 
     @torch.no_grad()
     def attention_mass(self, batch: Mapping[str, torch.Tensor]) -> dict[str, float]:
@@ -832,8 +509,6 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         for name, sl in self.obs_encoder.token_groups.items():
             groups[name] = slice(sl.start + 2, sl.stop + 2)
         return {name: float(per_token[sl].sum()) for name, sl in groups.items()}
-
-    # ------------------------------------------------------------------ persistence
 
     def build_config(self) -> dict[str, Any]:
         """What ``config.json`` stores: kind ``act_policy``, the ACTConfig, the dims and the
@@ -861,28 +536,19 @@ def _from_config(name: str, kwargs: dict[str, Any]) -> ACTPolicy:
     del name
     config = ACTConfig.from_dict(dict(kwargs["config"]))
     obs_cfg = dict(kwargs["obs_encoder"])
-    if obs_cfg.get("kind") == "class":  # an ObservationEncoder built by hand, not by build()
-        obs_encoder = build_from_config(obs_cfg)
-        if not isinstance(obs_encoder, ObservationEncoder):
-            raise ValueError(f"act_policy config: obs_encoder builds a {type(obs_encoder)}")
-        return ACTPolicy(
-            config,
-            obs_encoder,
-            action_dim=int(kwargs["action_dim"]),
-            state_dim=int(kwargs["state_dim"]),
-        )
-    if obs_cfg.get("kind") != "observation_encoder":
+    if obs_cfg.get("kind") == "observation_encoder":
+        # Every weight, the fusion's included, is in the policy's safetensors; a fusion checkpoint
+        # path from training time need not exist where the policy is deployed.
+        obs_kwargs = obs_cfg["kwargs"] = dict(obs_cfg["kwargs"])
+        obs_kwargs["fusion_kwargs"] = dict(obs_kwargs.get("fusion_kwargs") or {})
+        obs_kwargs["fusion_kwargs"].pop("checkpoint", None)
+    elif obs_cfg.get("kind") != "class":  # "class": an ObservationEncoder built by hand
         raise ValueError(
             f"act_policy config: obs_encoder must be an observation_encoder, got {obs_cfg}"
         )
-    obs_kwargs = dict(obs_cfg["kwargs"])
-    encoder = obs_kwargs.pop("encoder")
-    fusion = obs_kwargs.pop("fusion") or "concat"
-    fusion_kwargs = dict(obs_kwargs.pop("fusion_kwargs", None) or {})
-    # Every weight, the fusion's included, is in the policy's safetensors; a fusion checkpoint
-    # path from training time need not exist where the policy is deployed.
-    fusion_kwargs.pop("checkpoint", None)
-    obs_encoder = build(encoder, fusion, fusion_kwargs=fusion_kwargs, **obs_kwargs)
+    obs_encoder = build_from_config(obs_cfg)
+    if not isinstance(obs_encoder, ObservationEncoder):
+        raise ValueError(f"act_policy config: obs_encoder builds a {type(obs_encoder)}")
     return ACTPolicy(
         config,
         obs_encoder,

@@ -84,11 +84,9 @@ class ResNetEncoder(PretrainedMixin, nn.Module):
         self.input_spec = InputSpec(
             channels=self.config.in_chans,
             size=self.config.img_size,
-            value_range=(0.0, 1.0),
             mean=self.config.mean,
             std=self.config.std,
             needs_background=self.config.needs_background,
-            frame_stride=None,
             color_order="RGB",
         )
 
@@ -122,8 +120,6 @@ class ResNetEncoder(PretrainedMixin, nn.Module):
             out[new_key] = value
         return out
 
-
-# --------------------------------------------------------------------------- registration
 
 RESNET18_WEIGHTS = WeightSource(
     repo_id="timm/resnet18.tv_in1k",

@@ -26,17 +26,10 @@ import torch
 from timm.models.vision_transformer import VisionTransformer
 from torch import nn
 
-from ..hub import (
-    CheckpointFormatError,
-    PretrainedMixin,
-    StateDict,
-    WeightSource,
-    read_state_dict,
-    unwrap_state_dict,
-)
+from ..hub import CheckpointFormatError, PretrainedMixin, StateDict, WeightSource, unwrap_state_dict
 from ..protocols import InputSpec
 from ..registry import register_encoder
-from ..validation import check_images
+from ..validation import check_image_size, check_images, check_positive_int
 
 logger = logging.getLogger(__name__)
 
@@ -125,15 +118,7 @@ class SparshConfig:
     frozen_in_policy: bool = True
 
     def __post_init__(self) -> None:
-        size = (self.img_size, self.img_size) if isinstance(self.img_size, int) else self.img_size
-        if len(size) != 2:
-            raise ValueError(f"SparshConfig.img_size must be (H, W), got {self.img_size!r}")
-        self.img_size = (int(size[0]), int(size[1]))
-        if min(self.img_size) <= 0 or any(s % PATCH_SIZE for s in self.img_size):
-            raise ValueError(
-                f"SparshConfig.img_size must be positive multiples of {PATCH_SIZE}, "
-                f"got {self.img_size}"
-            )
+        self.img_size = check_image_size(self.img_size, "SparshConfig.img_size", PATCH_SIZE)
         if self.num_heads is None:
             self.num_heads = max(1, self.embed_dim // 64)
         if self.embed_dim <= 0 or self.embed_dim % 2:
@@ -145,8 +130,7 @@ class SparshConfig:
                 f"SparshConfig.embed_dim ({self.embed_dim}) must be divisible by num_heads "
                 f"({self.num_heads})"
             )
-        if self.depth < 1:
-            raise ValueError(f"SparshConfig.depth must be >= 1, got {self.depth}")
+        check_positive_int(self.depth, "SparshConfig.depth")
         if self.num_register_tokens < 0:
             raise ValueError(
                 f"SparshConfig.num_register_tokens must be >= 0, got {self.num_register_tokens}"
@@ -156,8 +140,7 @@ class SparshConfig:
                 f"SparshConfig.in_chans must stack whole RGB frames (a multiple of 3), "
                 f"got {self.in_chans}"
             )
-        if self.frame_stride < 1:
-            raise ValueError(f"SparshConfig.frame_stride must be >= 1, got {self.frame_stride}")
+        check_positive_int(self.frame_stride, "SparshConfig.frame_stride")
 
 
 class _SparshViT(VisionTransformer):
@@ -190,9 +173,7 @@ class _SparshViT(VisionTransformer):
         self.grid_size = (config.img_size[0] // PATCH_SIZE, config.img_size[1] // PATCH_SIZE)
         # Non-persistent: checkpoints never carry it, and .to(device) moves it.
         self.register_buffer(
-            "sincos_table",
-            sparsh_sincos_table(self.grid_size, config.embed_dim),
-            persistent=False,
+            "sincos_table", sparsh_sincos_table(self.grid_size, config.embed_dim), persistent=False
         )
 
     def _table(self, grid: tuple[int, int], ref: torch.Tensor) -> torch.Tensor:
@@ -228,15 +209,11 @@ class SparshEncoder(PretrainedMixin, nn.Module):
         self.input_spec = InputSpec(
             channels=self.config.in_chans,
             size=self.config.img_size,
-            value_range=(0.0, 1.0),
-            mean=None,
-            std=None,
             needs_background=True,
             frame_stride=self.config.frame_stride,
             color_order="RGB",
             portrait=True,
             crop_aspect=self.config.crop_aspect,
-            resize_shorter=None,
         )
 
     def token_grid(self, hw: tuple[int, int]) -> tuple[int, int]:
@@ -260,8 +237,6 @@ class SparshEncoder(PretrainedMixin, nn.Module):
         r = self.num_prefix_tokens
         return tokens[:, :r], tokens[:, r:]
 
-    # ------------------------------------------------------------------ checkpoints
-
     def read_checkpoint(self, path: Path) -> StateDict:
         """Read a released Sparsh file: bare-key ``.safetensors`` or the DINO ``.ckpt``.
 
@@ -269,10 +244,8 @@ class SparshEncoder(PretrainedMixin, nn.Module):
         weights_only=True)`` refuses them, and the error points at the safetensors file.
         A tensor-only re-save ``{"model": state_dict}`` / ``{"state_dict": ...}`` is accepted.
         """
-        if path.is_dir():
+        if path.is_dir() or path.suffix == ".safetensors":
             return super().read_checkpoint(path)
-        if path.suffix == ".safetensors":
-            return self.checkpoint_filter(read_state_dict(path))
         if not path.is_file():
             raise FileNotFoundError(f"checkpoint file not found: {path}")
         try:
@@ -309,8 +282,7 @@ class SparshEncoder(PretrainedMixin, nn.Module):
             }
         out: StateDict = {}
         for key, value in state_dict.items():
-            if key.startswith("backbone."):
-                key = key.removeprefix("backbone.")
+            key = key.removeprefix("backbone.")
             if key == _RELEASED_FREQUENCY_KEY:
                 self._check_frequency_bands(value)
                 continue
@@ -338,8 +310,6 @@ class SparshEncoder(PretrainedMixin, nn.Module):
                 expected[1],
             )
 
-
-# --------------------------------------------------------------------------- registration
 
 SPARSH_BASE_WEIGHTS = WeightSource(
     repo_id="facebook/sparsh-dino-base",

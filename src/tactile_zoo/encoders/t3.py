@@ -28,12 +28,11 @@ from torch import nn
 from ..hub import CheckpointFormatError, PretrainedMixin, StateDict, WeightSource, read_state_dict
 from ..protocols import InputSpec
 from ..registry import register_encoder
-from ..validation import check_images
+from ..validation import check_image_size, check_images
 
 logger = logging.getLogger(__name__)
 
 PATCH_SIZE = 16
-ENCODER_LN_EPS = 1e-6
 TRUNK_LN_EPS = 1e-5
 
 # FoTa normalisation statistics of the DIGIT sensor (t3 dataset configs).
@@ -79,14 +78,7 @@ class T3Config:
     frozen_in_policy: bool = True
 
     def __post_init__(self) -> None:
-        size = (self.img_size, self.img_size) if isinstance(self.img_size, int) else self.img_size
-        if len(size) != 2:
-            raise ValueError(f"T3Config.img_size must be (H, W), got {self.img_size!r}")
-        self.img_size = (int(size[0]), int(size[1]))
-        if min(self.img_size) <= 0 or any(s % PATCH_SIZE for s in self.img_size):
-            raise ValueError(
-                f"T3Config.img_size must be positive multiples of {PATCH_SIZE}, got {self.img_size}"
-            )
+        self.img_size = check_image_size(self.img_size, "T3Config.img_size", PATCH_SIZE)
         if self.embed_dim <= 0 or self.num_heads <= 0 or self.embed_dim % self.num_heads:
             raise ValueError(
                 f"T3Config.embed_dim ({self.embed_dim}) must be a positive multiple of num_heads "
@@ -146,14 +138,10 @@ class T3Encoder(PretrainedMixin, nn.Module):
         self.input_spec = InputSpec(
             channels=3,
             size=cfg.img_size,
-            value_range=(0.0, 1.0),
             mean=cfg.mean,
             std=cfg.std,
             needs_background=False,
-            frame_stride=None,
             color_order="RGB",
-            portrait=False,
-            crop_aspect=None,
             resize_shorter=cfg.resize_shorter,
         )
 
@@ -170,8 +158,6 @@ class T3Encoder(PretrainedMixin, nn.Module):
         """``(B, 3, 224, 224) -> (B, 1 + 196, D)``: CLS then patch tokens, after the final norm."""
         check_images(x, f"{type(self).__name__} input", channels=3, size=self.config.img_size)
         return self.backbone.forward_features(x)
-
-    # ------------------------------------------------------------------ checkpoints
 
     def read_checkpoint(self, path: Path) -> StateDict:
         """Read a released T3 model folder: ``encoders/digit.pth`` + ``trunk.pth``.
@@ -221,13 +207,9 @@ class T3Encoder(PretrainedMixin, nn.Module):
                     indices.add(idx)
                     new_key = f"blocks.{idx + offset}.{match.group(2)}"
                 else:
-                    new_key = key
-                    allowed = (
-                        _ENCODER_STEM_KEYS if part == "encoder" else {"norm.weight", "norm.bias"}
-                    )
-                    if key not in allowed:
-                        # Left in: the strict load names it as unexpected.
-                        new_key = f"{part}.{key}"
+                    # Other keys are left in, prefixed: the strict load names them as unexpected.
+                    stem = _ENCODER_STEM_KEYS if part == "encoder" else {"norm.weight", "norm.bias"}
+                    new_key = key if key in stem else f"{part}.{key}"
                 out[f"backbone.{new_key}"] = value
             if indices and max(indices) >= count:
                 raise CheckpointFormatError(
@@ -237,8 +219,6 @@ class T3Encoder(PretrainedMixin, nn.Module):
                 )
         return out
 
-
-# --------------------------------------------------------------------------- registration
 
 T3_MEDIUM_WEIGHTS = WeightSource(
     repo_id="alanz-mit/FoundationTactile",

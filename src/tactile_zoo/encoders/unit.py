@@ -33,12 +33,11 @@ from torch import nn
 from ..hub import PretrainedMixin, StateDict
 from ..protocols import ColorOrder, InputSpec
 from ..registry import register_encoder
-from ..validation import check_images
+from ..validation import check_images, check_positive_int
 
 #: Prefixes of a VQModel checkpoint that the encoder does not use; dropped explicitly by name.
+#: It keeps ``encoder.``, ``quant_conv.`` and ``quantize.``; any other key fails a strict load.
 DROPPED_PREFIXES = ("decoder.", "post_quant_conv.", "loss.")
-#: Prefixes the encoder keeps (everything else in a checkpoint is an error under strict loading).
-KEPT_PREFIXES = ("encoder.", "quant_conv.", "quantize.")
 
 _GROUPS = 32
 _NORM_EPS = 1e-6
@@ -110,14 +109,9 @@ class UniTConfig:
                 f"UniTConfig: every width ch * ch_mult must be a positive multiple of {_GROUPS} "
                 f"(GroupNorm(32)); ch={self.ch}, ch_mult={self.ch_mult} gives widths {bad}"
             )
-        for name in ("num_res_blocks", "resolution", "z_channels", "in_channels"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"UniTConfig.{name} must be positive, got {getattr(self, name)}")
-        if self.n_embed <= 0 or self.embed_dim <= 0:
-            raise ValueError(
-                f"UniTConfig.n_embed and embed_dim must be positive, got {self.n_embed}, "
-                f"{self.embed_dim}"
-            )
+        for name in ("num_res_blocks", "resolution", "z_channels", "in_channels", "n_embed"):
+            check_positive_int(getattr(self, name), f"UniTConfig.{name}")
+        check_positive_int(self.embed_dim, "UniTConfig.embed_dim")
         if self.double_z:
             raise ValueError(
                 "UniTConfig.double_z=True is the KL autoencoder's layout; UniT's VQModel uses "
@@ -140,9 +134,6 @@ class UniTConfig:
     def downsample_factor(self) -> int:
         """Pixels per latent cell along H and W: ``2 ** (len(ch_mult) - 1)``."""
         return 2 ** (len(self.ch_mult) - 1)
-
-
-# --------------------------------------------------------------------------- building blocks
 
 
 def _group_norm(channels: int) -> nn.GroupNorm:
@@ -333,9 +324,6 @@ class VectorQuantizer(nn.Module):
         return z + (z_q - z).detach(), indices
 
 
-# --------------------------------------------------------------------------- the encoder
-
-
 class UniTEncoder(PretrainedMixin, nn.Module):
     """UniT's VQGAN encoder returning the pre-quantisation latent as tokens.
 
@@ -361,10 +349,7 @@ class UniTEncoder(PretrainedMixin, nn.Module):
             channels=cfg.in_channels,
             size=cfg.img_size,
             value_range=cfg.input_range,
-            mean=None,
-            std=None,
             needs_background=cfg.needs_background,
-            frame_stride=None,
             color_order=cfg.color_order,
         )
 
@@ -375,10 +360,8 @@ class UniTEncoder(PretrainedMixin, nn.Module):
 
     def token_grid(self, hw: tuple[int, int]) -> tuple[int, int]:
         """Latent grid ``(H // f, W // f)`` for an input of ``hw = (H, W)`` pixels (floored per level)."""
-        h, w = int(hw[0]), int(hw[1])
-        for _ in range(len(self.config.ch_mult) - 1):
-            h, w = h // 2, w // 2
-        return (h, w)
+        f = self.downsample_factor  # floor(floor(h / 2) / 2) == floor(h / 4), and so on
+        return (int(hw[0]) // f, int(hw[1]) // f)
 
     def forward_map(self, x: torch.Tensor) -> torch.Tensor:
         """``(B, in_channels, H, W) -> (B, embed_dim, H // f, W // f)`` = ``quant_conv(encoder(x))``."""
@@ -411,8 +394,6 @@ class UniTEncoder(PretrainedMixin, nn.Module):
         """
         return {k: v for k, v in state_dict.items() if not k.startswith(DROPPED_PREFIXES)}
 
-
-# --------------------------------------------------------------------------- registration
 
 UNIT_WEIGHTS_HINT = (
     "UniT's released weights are a PyTorch Lightning .ckpt on Google Drive (linked from "

@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from ..hub import PretrainedMixin
-from ..validation import check_flags, check_tokens
+from ..validation import check_flags, check_positive_int, check_tokens
 
 
 class TokenJoiner(nn.Module):
@@ -38,18 +38,12 @@ class FusionBase(PretrainedMixin, nn.Module):
 
     def __init__(self, dim: int, tactile_dim: int, num_tactile_sensors: int) -> None:
         super().__init__()
-        for name, value in (
-            ("dim", dim),
-            ("tactile_dim", tactile_dim),
-            ("num_tactile_sensors", num_tactile_sensors),
-        ):
-            if not isinstance(value, int) or value <= 0:
-                raise ValueError(
-                    f"{type(self).__name__}: {name} must be a positive int, got {value!r}"
-                )
-        self.dim = dim
-        self.tactile_dim = tactile_dim
-        self.num_tactile_sensors = num_tactile_sensors
+        where = type(self).__name__
+        self.dim = check_positive_int(dim, f"{where}: dim")
+        self.tactile_dim = check_positive_int(tactile_dim, f"{where}: tactile_dim")
+        self.num_tactile_sensors = check_positive_int(
+            num_tactile_sensors, f"{where}: num_tactile_sensors"
+        )
 
     def tactile_projection(self) -> nn.Module:
         """Per-token map ``tactile_dim -> dim`` (a 1x1 convolution); identity when they agree."""

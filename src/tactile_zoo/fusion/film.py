@@ -16,6 +16,7 @@ import torch
 from torch import nn
 
 from ..registry import register_fusion
+from ..validation import check_positive_int
 from .base import FusionBase, TokenJoiner
 
 
@@ -36,10 +37,7 @@ class FiLMConfig:
     hidden_dim: int = 128
 
     def __post_init__(self) -> None:
-        if not isinstance(self.hidden_dim, int) or self.hidden_dim <= 0:
-            raise ValueError(
-                f"FiLMConfig.hidden_dim must be a positive int, got {self.hidden_dim!r}"
-            )
+        check_positive_int(self.hidden_dim, "FiLMConfig.hidden_dim")
 
 
 class FiLMFusion(FusionBase):

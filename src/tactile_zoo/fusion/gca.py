@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from ..registry import register_fusion
+from ..validation import check_positive_int
 from .base import FusionBase, TokenJoiner
 
 
@@ -44,8 +45,7 @@ class GCAConfig:
     dropout: float = 0.0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.num_heads, int) or self.num_heads <= 0:
-            raise ValueError(f"GCAConfig.num_heads must be a positive int, got {self.num_heads!r}")
+        check_positive_int(self.num_heads, "GCAConfig.num_heads")
         if isinstance(self.dim, int) and self.dim > 0 and self.dim % self.num_heads:
             raise ValueError(
                 f"GCAConfig: dim ({self.dim}) must be divisible by num_heads ({self.num_heads})"
@@ -94,14 +94,13 @@ class GCAFusion(FusionBase):
         Also returns the per-head weights ``(B, num_heads, Nt, Nv)`` when
         :attr:`record_attention` is set, else ``None``.
         """
-        update, weights = self.attn(
+        return self.attn(
             self.norm(tactile),
             visual,
             visual,
             need_weights=self.record_attention,
             average_attn_weights=False,
         )
-        return update, weights
 
     def forward(
         self, visual: torch.Tensor, tactile: torch.Tensor, gripper_closed: torch.Tensor

@@ -43,7 +43,6 @@ from torch import nn
 from ..constants import CAMERA_PREFIX, IMAGENET_MEAN, IMAGENET_STD, TACTILE_PREFIX
 from ..data.dataset import EpisodeDataset
 from ..data.episode import Episode
-from ..data.hdf5 import list_episodes
 from ..data.samplers import ClipRSampler, ClipTSampler
 from ..fusion.clip import CLIPFusion
 from ..hub import load_state_dict_strict
@@ -53,7 +52,7 @@ from ..registry import create_encoder, create_fusion
 from ..transforms import for_encoder
 from ..validation import check_images, check_tensor
 from .distributed import DistContext, gather_with_grad
-from .task import TrainingTask
+from .task import TrainingTask, episode_sources, weight_decay_groups
 
 INIT_LOGIT_SCALE = math.log(1.0 / 0.07)
 MAX_LOGIT_SCALE = math.log(100.0)
@@ -248,23 +247,6 @@ class ContrastivePretrainer(nn.Module):
         self.register_buffer("num_steps", torch.zeros((), dtype=torch.int64))
         self.train()
 
-    @classmethod
-    def from_observation_encoder(
-        cls, obs_encoder: ObservationEncoder, *, variant: str = "clip_r", **kwargs: Any
-    ) -> ContrastivePretrainer:
-        """Pretrain the tactile side of ``obs_encoder`` against its own camera ResNet-18."""
-        if obs_encoder.tactile_encoder is None:
-            raise ValueError("obs_encoder is vision-only: it has no tactile encoder to pretrain")
-        return cls(
-            obs_encoder.tactile_encoder,
-            obs_encoder,
-            variant=variant,
-            dim=obs_encoder.dim,
-            cameras=obs_encoder.cameras,
-            tactile_sensors=obs_encoder.tactile_sensors,
-            **kwargs,
-        )
-
     # ------------------------------------------------------------------ modes and state
 
     def train(self, mode: bool = True) -> ContrastivePretrainer:
@@ -316,15 +298,7 @@ class ContrastivePretrainer(nn.Module):
 
     def param_groups(self, weight_decay: float) -> list[dict[str, Any]]:
         """AdamW groups: decay on weight matrices, none on biases, norms and the logit scale."""
-        decay, no_decay = [], []
-        for name, p in self.named_parameters():
-            if not p.requires_grad:
-                continue
-            (no_decay if p.dim() < 2 or name == "log_logit_scale" else decay).append(p)
-        return [
-            {"params": decay, "weight_decay": weight_decay},
-            {"params": no_decay, "weight_decay": 0.0},
-        ]
+        return weight_decay_groups(self, weight_decay)
 
     @torch.no_grad()
     def after_step(self) -> None:
@@ -524,18 +498,6 @@ class CLIPTask(TrainingTask):
         super().__init__(config)
         self.episodes = list(episodes) if episodes is not None else None
 
-    def _sources(self) -> list[Any]:
-        if self.episodes is not None:
-            return list(self.episodes)
-        data = self.config.data
-        if data is None:
-            raise ValueError(f"{self.name}: set data to episode folder(s) or pass episodes=...")
-        roots = [data] if isinstance(data, str) else list(data)
-        paths = [p for root in roots for p in list_episodes(root)]
-        if not paths:
-            raise ValueError(f"{self.name}: no episode files (*.hdf5) in {roots}")
-        return paths
-
     def setup(self, ctx: DistContext, *, batch_size: int, seed: int) -> None:
         super().setup(ctx, batch_size=batch_size, seed=seed)
         c = self.config
@@ -546,7 +508,7 @@ class CLIPTask(TrainingTask):
             **c.encoder_kwargs,
         )
         self.data = EpisodeDataset(
-            self._sources(),
+            episode_sources(self.name, self.config.data, self.episodes),
             tactile_transform=functools.partial(
                 for_encoder, tactile, num_background_frames=c.num_background_frames
             ),

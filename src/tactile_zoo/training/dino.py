@@ -36,7 +36,7 @@ from ..encoders.sparsh import PATCH_SIZE, SparshEncoder, sparsh_sincos_table
 from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
-from .encoder_task import EncoderPretrainTask, PretrainObjective
+from .encoder_task import EncoderPretrainTask, PretrainObjective, ema_update
 
 
 @dataclass
@@ -270,15 +270,10 @@ class DINOObjective(PretrainObjective):
         self.center.mul_(m).add_(total / count, alpha=1.0 - m)
         self._center_sum, self._center_count = None, 0
 
-    @torch.no_grad()
     def after_step(self, step: int) -> None:
-        mu = self.config.ema
-        for online, target in (
-            (self.encoder, self.teacher_encoder),
-            (self.head, self.teacher_head),
-        ):
-            for p_o, p_t in zip(online.parameters(), target.parameters(), strict=True):
-                p_t.mul_(mu).add_(p_o.detach(), alpha=1.0 - mu)
+        ema_update(
+            [(self.encoder, self.teacher_encoder), (self.head, self.teacher_head)], self.config.ema
+        )
 
 
 class DINOTask(EncoderPretrainTask):

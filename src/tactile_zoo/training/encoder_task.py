@@ -34,12 +34,12 @@ from torch import nn
 from ..constants import TACTILE_PREFIX
 from ..data.dataset import EpisodeDataset
 from ..data.episode import Episode
-from ..data.hdf5 import list_episodes, read_episode_info
+from ..data.hdf5 import read_episode_info
 from ..data.samplers import GripperGatedSampler
 from ..transforms import TactilePipeline
 from .config import build_config
 from .distributed import DistContext
-from .task import TrainingTask
+from .task import TrainingTask, episode_sources, weight_decay_groups
 
 
 class PretrainObjective(nn.Module, abc.ABC):
@@ -80,14 +80,15 @@ class PretrainObjective(nn.Module, abc.ABC):
 
     def param_groups(self, lr: float, weight_decay: float) -> list[dict[str, Any]]:
         """Optimiser groups: weight decay on matrices/kernels, none on biases and norms."""
-        decay, no_decay = [], []
-        for p in self.parameters():
-            if p.requires_grad:
-                (decay if p.dim() >= 2 else no_decay).append(p)
-        return [
-            {"params": decay, "lr": lr, "weight_decay": weight_decay},
-            {"params": no_decay, "lr": lr, "weight_decay": 0.0},
-        ]
+        return weight_decay_groups(self, weight_decay, lr=lr)
+
+
+@torch.no_grad()
+def ema_update(pairs: Sequence[tuple[nn.Module, nn.Module]], momentum: float) -> None:
+    """``target <- momentum * target + (1 - momentum) * online`` for each (online, target)."""
+    for online, target in pairs:
+        for p_o, p_t in zip(online.parameters(), target.parameters(), strict=True):
+            p_t.mul_(momentum).add_(p_o.detach(), alpha=1.0 - momentum)
 
 
 @dataclass
@@ -213,22 +214,10 @@ class EncoderPretrainTask(TrainingTask):
     def build_objective(self) -> PretrainObjective:
         """A fresh objective around a new (or ``init``-loaded) encoder; seed before calling."""
 
-    def _sources(self) -> list[Any]:
-        if self.episodes is not None:
-            return list(self.episodes)
-        data = self.config.data
-        if data is None:
-            raise ValueError(f"{self.name}: set data to episode folder(s) or pass episodes=...")
-        roots = [data] if isinstance(data, str) else list(data)
-        paths = [p for root in roots for p in list_episodes(root)]
-        if not paths:
-            raise ValueError(f"{self.name}: no episode files (*.hdf5) in {roots}")
-        return paths
-
     def setup(self, ctx: DistContext, *, batch_size: int, seed: int) -> None:
         super().setup(ctx, batch_size=batch_size, seed=seed)
         c = self.config
-        sources = self._sources()
+        sources = episode_sources(self.name, self.config.data, self.episodes)
         self.objective = self.build_objective()
         pipeline_hw = _frame_hw(sources[0], c.sensors)
         self.data = EpisodeDataset(

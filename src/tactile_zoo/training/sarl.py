@@ -26,7 +26,7 @@ from torch import nn
 from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
-from .encoder_task import EncoderPretrainTask, PretrainObjective
+from .encoder_task import EncoderPretrainTask, PretrainObjective, ema_update
 from .sarl_losses import (
     PrototypeDistributionLoss,
     RegionAffinityLoss,
@@ -206,15 +206,11 @@ class SARLObjective(PretrainObjective):
         parts = {"byol": global_loss, "sal": sal, "ppda": ppda, "ram": ram}
         return loss, {k: v.detach() for k, v in parts.items()}
 
-    @torch.no_grad()
     def after_step(self, step: int) -> None:
-        mu = self.config.ema
-        for online, target in (
-            (self.encoder, self.target_encoder),
-            (self.projector, self.target_projector),
-        ):
-            for p_o, p_t in zip(online.parameters(), target.parameters(), strict=True):
-                p_t.mul_(mu).add_(p_o.detach(), alpha=1.0 - mu)
+        ema_update(
+            [(self.encoder, self.target_encoder), (self.projector, self.target_projector)],
+            self.config.ema,
+        )
 
 
 class SARLTask(EncoderPretrainTask):

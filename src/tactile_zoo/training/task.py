@@ -20,7 +20,7 @@ accumulation, clipping, logging, checkpoints, resume). The runtime calls, in ord
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -30,6 +30,34 @@ from torch.utils.data import Dataset
 
 from ..data.samplers import StepSampler
 from .distributed import DistContext
+
+
+def episode_sources(
+    task: str, data: str | Sequence[str] | None, episodes: Sequence[Any] | None
+) -> list[Any]:
+    """What a task trains on: in-memory ``episodes`` if given, else the episode files of the
+    ``data`` folder(s)."""
+    from ..data.hdf5 import list_episodes
+
+    if episodes is not None:
+        return list(episodes)
+    if data is None:
+        raise ValueError(f"{task}: set data to episode folder(s) or pass episodes=...")
+    roots = [data] if isinstance(data, str) else list(data)
+    paths = [p for root in roots for p in list_episodes(root)]
+    if not paths:
+        raise ValueError(f"{task}: no episode files (*.hdf5) in {roots}")
+    return paths
+
+
+def weight_decay_groups(module: nn.Module, weight_decay: float, **extra: Any) -> list[dict]:
+    """AdamW groups of ``module``'s trainable parameters: ``weight_decay`` on matrices and
+    kernels, none on biases, norms and scalars; ``extra`` (e.g. ``lr``) goes into both."""
+    params = [p for p in module.parameters() if p.requires_grad]
+    return [
+        {"params": [p for p in params if p.dim() >= 2], "weight_decay": weight_decay, **extra},
+        {"params": [p for p in params if p.dim() < 2], "weight_decay": 0.0, **extra},
+    ]
 
 
 class TrainingTask(nn.Module, ABC):
@@ -91,12 +119,8 @@ class TrainingTask(nn.Module, ABC):
     # ------------------------------------------------------------------ optional hooks
 
     def param_groups(self) -> list[dict[str, Any]]:
-        """AdamW groups: weight decay on matrices/kernels, none on biases and norms."""
-        decay, no_decay = [], []
-        for p in self.parameters():
-            if p.requires_grad:
-                (decay if p.dim() >= 2 else no_decay).append(p)
-        return [{"params": decay}, {"params": no_decay, "weight_decay": 0.0}]
+        """AdamW groups (:func:`weight_decay_groups` with AdamW's default decay)."""
+        return weight_decay_groups(self, 0.01)
 
     def optimizer_defaults(self) -> dict[str, Any]:
         """Keyword arguments of ``torch.optim.AdamW`` (``lr``, ``weight_decay``, ``betas``)."""
