@@ -87,6 +87,7 @@ def build_policy(encoder: str, fusion: str) -> ACTPolicy:
         fusion,
         cameras=CAMERAS,
         tactile_sensors=SENSORS,
+        vision_pretrained=False,  # random weights time the same
         encoder_kwargs=SIZE_OVERRIDES.get(encoder, {}),
     )
     policy = ACTPolicy(ACTConfig(), obs, action_dim=ACTION_DIM, state_dim=STATE_DIM)

@@ -8,7 +8,9 @@ rendezvous) and ``one_thread`` (one intra-op thread for the test).
 
 Hypothesis: the default profile "tactile_zoo" is small and derandomised so a local run is
 fast and repeatable; ``HYPOTHESIS_PROFILE=ci`` selects "ci", more random examples per test with
-the reproduction blob printed on failure. The header of the pytest run names the profile.
+the reproduction blob printed on failure, under one session seed (drawn unless
+``--hypothesis-seed=N`` is given). The header of the pytest run names the profile and the seed,
+so ``HYPOTHESIS_PROFILE=ci pytest --hypothesis-seed=N`` replays a CI run (docs/testing.md).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import socket  # noqa: E402
 from collections.abc import Iterator  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 from hypothesis import settings  # noqa: E402
@@ -38,17 +41,28 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 TESTS_DIR = Path(__file__).resolve().parent
 # The goldens live beside the test packages, not in tests/data (the tests of tactile_zoo.data).
 GOLDENS_DIR = TESTS_DIR / "goldens"
-SHARED_DIR = REPO_ROOT.parent / "shared"
-SAMPLES_DIR = SHARED_DIR / "samples" / "digit"
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_configure(config: pytest.Config) -> None:
+    # A randomised profile runs under one session seed, drawn here when none is given, so the
+    # header can print it: Hypothesis's own plugin (configured after this hook) then forces it.
+    if not settings.default.derandomize and config.getoption("hypothesis_seed") is None:
+        config.option.hypothesis_seed = str(int.from_bytes(os.urandom(4), "little"))
 
 
 def pytest_report_header(config: pytest.Config) -> str:
     # Hypothesis names its profile only under -v; a CI log must say which one produced it.
     current = settings.default
+    if current.derandomize:
+        seed = "derandomised: every run draws the same examples"
+    else:
+        given = config.getoption("hypothesis_seed")
+        seed = f"seed {given} (replay: HYPOTHESIS_PROFILE={HYPOTHESIS_PROFILE} pytest --hypothesis-seed={given})"
     return (
         f"hypothesis profile: {HYPOTHESIS_PROFILE} (max_examples={current.max_examples}, "
         f"derandomize={current.derandomize}, print_blob={current.print_blob}; "
-        "select with HYPOTHESIS_PROFILE=tactile_zoo|ci)"
+        f"select with HYPOTHESIS_PROFILE=tactile_zoo|ci); {seed}"
     )
 
 
@@ -99,8 +113,11 @@ def hf_offline_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 @pytest.fixture()
-def digit_samples_dir() -> Path:
-    """The real DIGIT frames in ../shared/samples/digit (not redistributable: read in place)."""
-    if not SAMPLES_DIR.is_dir():
-        pytest.skip(f"{SAMPLES_DIR} not present")
-    return SAMPLES_DIR
+def digit_frames() -> tuple[np.ndarray, np.ndarray]:
+    """Six generated DIGIT contact frames ``(6, 320, 240, 3)`` and their blank background
+    ``(320, 240, 3)``, uint8 BGR (:func:`tactile_zoo.data.synthetic.digit_contact_frames`: the
+    bundled MIT tacto background with seeded indentations). Real contact frames are not
+    redistributable, so no test reads files outside the repository."""
+    from tactile_zoo.data.synthetic import digit_contact_frames
+
+    return digit_contact_frames(6, seed=0)

@@ -153,6 +153,7 @@ def _built(encoder_name: str, fusion_name: str) -> tz.ObservationEncoder:
         fusion_name,
         cameras=("wrist",),
         dim=32,
+        vision_pretrained=False,
         encoder_kwargs=overrides,
         fusion_kwargs=FUSION_CASES[fusion_name],
     ).eval()

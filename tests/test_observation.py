@@ -1,5 +1,10 @@
 from __future__ import annotations
 
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
 import pytest
 import torch
 
@@ -22,7 +27,9 @@ def _obs(batch: int = 2, tactile_hw: tuple[int, int] = (64, 64)) -> dict[str, to
 
 @pytest.fixture(scope="module")
 def model() -> tz.ObservationEncoder:
-    return tz.build("resnet18", "concat", dim=64, encoder_kwargs=TINY).eval()
+    return tz.build(
+        "resnet18", "concat", dim=64, encoder_kwargs=TINY, vision_pretrained=False
+    ).eval()
 
 
 def test_token_layout_and_positions(model: tz.ObservationEncoder) -> None:
@@ -83,7 +90,7 @@ def test_batched_backbone_matches_per_camera_calls(model: tz.ObservationEncoder)
 
 
 def test_vision_only_baseline() -> None:
-    model = tz.build(None).eval()
+    model = tz.build(None, vision_pretrained=False).eval()
     assert model.tactile_encoder is None and model.fusion is None
     obs = {
         "observation.images.wrist": torch.rand(1, 3, 64, 64),
@@ -178,3 +185,140 @@ def test_mismatched_components_are_rejected() -> None:
         tz.ObservationEncoder(
             cameras=(), tactile_sensors=(), dim=8, tactile_encoder=None, fusion=None
         )
+
+
+# --------------------------------------------------------------------------- frozen random guard
+
+TINY_SPARSH = {"img_size": [32, 32], "embed_dim": 32, "depth": 1, "num_heads": 2}
+
+
+def _warnings(caplog: pytest.LogCaptureFixture) -> list[str]:
+    return [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+
+
+def test_build_warns_when_a_frozen_encoder_has_no_weights(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    common = {"cameras": ("wrist",), "dim": 32, "vision_pretrained": False}
+    with caplog.at_level(logging.WARNING, logger="tactile_zoo"):
+        random = tz.build("sparsh", encoder_kwargs=TINY_SPARSH, **common)
+    assert random.tactile_frozen and random.tactile_weights_missing
+    (message,) = _warnings(caplog)
+    for remedy in ("tactile_pretrained=True", "tactile_checkpoint=", "task: sarl|unit|sparsh"):
+        assert remedy in message, message
+
+    # Loaded weights (a checkpoint folder here), a trained encoder or a saved module: no warning.
+    folder = tz.create_encoder("sparsh", pretrained=False, **TINY_SPARSH).save_pretrained(
+        tmp_path / "sparsh"
+    )
+    random.save_pretrained(tmp_path / "obs")
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="tactile_zoo"):
+        loaded = tz.build(
+            "sparsh", encoder_kwargs=TINY_SPARSH, tactile_checkpoint=str(folder), **common
+        )
+        trained = tz.build("resnet18", encoder_kwargs={"img_size": (32, 32)}, **common)
+        reloaded = tz.from_pretrained(tmp_path / "obs")
+    assert not loaded.tactile_weights_missing and not trained.tactile_weights_missing
+    assert trained.tactile_encoder.weights_source is None  # random but trained with the policy
+    assert not reloaded.tactile_weights_missing
+    assert _warnings(caplog) == []
+
+
+# --------------------------------------------------------------------------- camera inputs
+
+
+def test_camera_values_outside_unit_range_raise_naming_key_and_range(
+    model: tz.ObservationEncoder,
+) -> None:
+    obs = _obs()
+    obs["observation.images.side"] = obs["observation.images.side"] * 255.0
+    with pytest.raises(ValueError, match=r"observation.images.side: .*\[0, 1\].*got values in"):
+        model(obs)
+    with pytest.raises(ValueError, match=r"got values in \[.*, 2\d\d(\.\d+)?\]"):
+        model(obs)
+    obs = _obs()  # ImageNet-normalised by mistake: also far outside
+    obs["observation.images.wrist"] = (obs["observation.images.wrist"] - 0.45) / 0.225
+    with pytest.raises(ValueError, match="observation.images.wrist"):
+        model(obs)
+    obs = _obs()  # slightly outside (resampling overshoot) is accepted
+    obs["observation.images.wrist"] = obs["observation.images.wrist"] * 1.2 - 0.1
+    with torch.no_grad():
+        model(obs)
+
+
+def test_uint8_camera_frames_point_at_the_preprocessor(model: tz.ObservationEncoder) -> None:
+    obs = _obs()
+    obs["observation.images.wrist"] = torch.zeros(2, 3, 64, 96, dtype=torch.uint8)
+    with pytest.raises(TypeError, match="policy.preprocessor") as info:
+        model(obs)
+    assert "tactile_zoo.transforms" not in str(info.value)
+    obs["observation.images.wrist"] = np.zeros((64, 96, 3), dtype=np.uint8)
+    with pytest.raises(TypeError, match=r"observation.images.wrist: .*ndarray.*preprocessor"):
+        model(obs)
+
+
+# --------------------------------------------------------------------------- camera backbone
+
+
+@pytest.mark.parametrize("backbone", ["resnet10t", "mobilenetv3_small_050"])
+def test_vision_backbone_is_any_timm_cnn_and_is_saved(backbone: str, tmp_path: Path) -> None:
+    obs_encoder = tz.build(
+        None, cameras=("wrist",), dim=32, vision_backbone=backbone, vision_pretrained=False
+    ).eval()
+    assert obs_encoder.camera_encoder.backbone.pretrained_cfg["architecture"] == backbone
+    x = {"observation.images.wrist": torch.rand(1, 3, 64, 64)}
+    with torch.no_grad():
+        tokens, pos = obs_encoder(x)
+    assert tokens.shape == (1, 4, 32) and pos.shape == (1, 4, 32)  # stride 32: a 2x2 map
+    obs_encoder.save_pretrained(tmp_path / "obs")
+    cfg = json.loads((tmp_path / "obs" / "config.json").read_text())
+    assert cfg["kwargs"]["vision_backbone"] == backbone
+    loaded = tz.from_pretrained(tmp_path / "obs").eval()
+    assert loaded.vision_backbone == backbone
+    with torch.no_grad():
+        assert torch.equal(loaded(x)[0], tokens)
+    # ... and with a policy around it.
+    from tactile_zoo.act import ACTConfig, ACTPolicy
+
+    policy = ACTPolicy(ACTConfig(dim_model=32, n_heads=2), obs_encoder, action_dim=2, state_dim=2)
+    policy.save_pretrained(tmp_path / "policy")
+    assert tz.from_pretrained(tmp_path / "policy").obs_encoder.vision_backbone == backbone
+
+
+def test_vision_backbone_pretrained_weights_come_from_timm_hub_repo(
+    hf_offline_cache: Path,
+) -> None:
+    """A non-default backbone loads timm's default pretrained file (classifier dropped)."""
+    import timm
+    from safetensors.torch import save_file
+
+    from .hf_cache import lay_hf_cache
+
+    upstream = timm.create_model("resnet10t", pretrained=False)  # with its fc classifier
+    with torch.no_grad():
+        upstream.conv1[0].weight.normal_()
+    blob = hf_offline_cache / "resnet10t.safetensors"
+    save_file({k: v.contiguous() for k, v in upstream.state_dict().items()}, str(blob))
+    repo = upstream.pretrained_cfg["hf_hub_id"]
+    lay_hf_cache(hf_offline_cache, repo, {"model.safetensors": blob})
+    obs_encoder = tz.build(
+        None, cameras=("wrist",), dim=32, vision_backbone="resnet10t", cache_dir=hf_offline_cache
+    )
+    camera = obs_encoder.camera_encoder
+    assert torch.equal(camera.backbone.conv1[0].weight, upstream.conv1[0].weight)
+    assert camera.weights_source is not None and repo.replace("/", "--") in camera.weights_source
+
+
+def test_unknown_vision_backbone_names_close_matches() -> None:
+    with pytest.raises(ValueError, match=r"'resnet81' is not a timm model.*did you mean"):
+        tz.build(None, vision_backbone="resnet81", vision_pretrained=False)
+    vit = tz.build(
+        None,
+        cameras=("wrist",),
+        dim=32,
+        vision_backbone="vit_tiny_patch16_224",
+        vision_pretrained=False,
+    )
+    with pytest.raises(ValueError, match=r"must be a CNN"):
+        vit({"observation.images.wrist": torch.rand(1, 3, 224, 224)})

@@ -3,6 +3,7 @@ from __future__ import annotations
 import importlib
 import pkgutil
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -65,7 +66,7 @@ def test_create_encoder_applies_overrides_and_checks_protocol() -> None:
     enc = tz.create_encoder("resnet18", img_size=(64, 96))
     assert isinstance(enc, tz.TactileEncoder)
     assert enc.input_spec.size == (64, 96)
-    with pytest.raises(TypeError):
+    with pytest.raises(ValueError, match="unknown field 'no_such_argument'"):
         tz.create_encoder("resnet18", no_such_argument=1)
 
 
@@ -119,3 +120,51 @@ def test_a_table_entry_whose_module_does_not_register_it_fails_loudly() -> None:
     registry = Registry("widget", {"ghost": "json"})
     with pytest.raises(RuntimeError, match="json does not register widget 'ghost'"):
         registry.get("ghost")
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (lambda: tz.create_encoder("resnet18", img_szie=64), "encoder 'resnet18'"),
+        (lambda: tz.create_encoder("sparsh", embed_dimm=384), "did you mean 'embed_dim'"),
+        (lambda: tz.create_fusion("gca", dim=8, tactile_dim=8, num_haeds=2), "'num_heads'"),
+        (
+            lambda: tz.build("resnet18", vision_pretrained=False, encoder_kwargs={"img_szie": 64}),
+            "unknown field 'img_szie' \\(did you mean 'img_size'\\?\\)",
+        ),
+        (
+            lambda: tz.build(
+                "resnet18", "film", vision_pretrained=False, fusion_kwargs={"hidden_dimm": 8}
+            ),
+            "fusion 'film': unknown field 'hidden_dimm' \\(did you mean 'hidden_dim'\\?\\)",
+        ),
+    ],
+)
+def test_unknown_builder_arguments_name_the_closest_field(make, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        make()
+
+
+def test_builder_arguments_come_from_the_config_or_the_signature() -> None:
+    registry = Registry("widget")
+
+    @registry.register("plain")
+    def plain(width: int = 2, *, depth: int = 1) -> nn.Module:
+        return nn.Identity()
+
+    @dataclass
+    class WidgetConfig:
+        size: int = 3
+
+    @registry.register("declared", config=WidgetConfig)
+    def declared(**kwargs: int) -> nn.Module:
+        return nn.Identity()
+
+    @registry.register("opaque")
+    def opaque(**kwargs: int) -> nn.Module:
+        return nn.Identity()
+
+    assert registry.get("plain").arguments() == ["width", "depth"]
+    assert registry.get("declared").arguments() == ["size"]
+    assert registry.get("opaque").arguments() is None  # nothing to tell: no check
+    assert "img_size" in ENCODERS.get("sarl").arguments()  # SARLEncoder -> ResNetConfig

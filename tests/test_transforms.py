@@ -3,7 +3,6 @@ from __future__ import annotations
 from functools import cache
 from pathlib import Path
 
-import cv2
 import h5py
 import numpy as np
 import pytest
@@ -22,6 +21,7 @@ from tactile_zoo.transforms import (
     TactilePipeline,
     ToFloat,
     ToPortrait,
+    background_contact_message,
     estimate_background,
     for_encoder,
 )
@@ -74,12 +74,9 @@ SPEC_NAMES = ["sparsh_like", "sparsh_224_like", "t3_like", "unit", "unit_pm1", "
 
 
 @pytest.fixture()
-def digit(digit_samples_dir: Path) -> tuple[np.ndarray, np.ndarray]:
-    """The six real DIGIT frames ``(6, 320, 240, 3)`` and the tacto background, BGR uint8."""
-    paths = sorted(digit_samples_dir.glob("digit_depth_00*.png"))
-    assert len(paths) == 6
-    frames = np.stack([cv2.imread(str(p), cv2.IMREAD_COLOR) for p in paths])
-    background = cv2.imread(str(digit_samples_dir / "tacto_bg_digit_240_320.jpg"), cv2.IMREAD_COLOR)
+def digit(digit_frames: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Six generated DIGIT contact frames ``(6, 320, 240, 3)`` and the tacto background, BGR uint8."""
+    frames, background = digit_frames
     assert frames.shape == (6, 320, 240, 3) and background.shape == (320, 240, 3)
     return frames, background
 
@@ -314,3 +311,53 @@ def test_pipeline_from_spec_on_the_bundled_digit_frame() -> None:
     unnormalised = _unnormalise(x, enc.input_spec)
     assert unnormalised.min() >= -1e-5 and unnormalised.max() <= 1 + 1e-5
     assert torch.allclose(unnormalised, torch.full_like(unnormalised, 0.5), atol=1e-6)
+
+
+# --------------------------------------------------------------------------- background warnings
+
+BG_SPEC = InputSpec(channels=3, size=(16, 16), needs_background=True, color_order="RGB")
+
+
+def _frames(t: int) -> np.ndarray:
+    return np.random.default_rng(0).integers(0, 256, (t, 20, 16, 3), dtype=np.uint8)
+
+
+def test_contact_in_the_background_frames_warns_once_naming_the_setting(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    pipeline = TactilePipeline(BG_SPEC, num_background_frames=10)
+    gripper = np.zeros(30, dtype=bool)
+    gripper[6:20] = True
+    with caplog.at_level("WARNING", logger="tactile_zoo.transforms"):
+        pipeline.process_sequence(_frames(30), gripper_closed=gripper, name="ep3.hdf5 left")
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warnings) == 1
+    assert warnings[0].startswith("ep3.hdf5 left: the gripper is closed from frame 6")
+    assert "num_background_frames=10" in warnings[0] and "at most 6" in warnings[0]
+
+
+def test_blank_background_frames_or_a_given_background_do_not_warn(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    pipeline = TactilePipeline(BG_SPEC, num_background_frames=10)
+    gripper = np.zeros(30, dtype=bool)
+    gripper[10:20] = True  # closes right after the background frames
+    with caplog.at_level("WARNING", logger="tactile_zoo.transforms"):
+        pipeline.process_sequence(_frames(30), gripper_closed=gripper)
+        gripper[0] = True  # an explicit background is not estimated from the sequence
+        pipeline.process_sequence(_frames(30), np.zeros((20, 16, 3)), gripper_closed=gripper)
+    assert not [r for r in caplog.records if r.levelname == "WARNING"]
+    with pytest.raises(ValueError, match=r"one flag per frame, shape \(30,\)"):
+        pipeline.process_sequence(_frames(30), gripper_closed=gripper[:5])
+
+
+@given(st.integers(1, 40), st.integers(0, 40), st.integers(1, 50))
+def test_background_contact_message_finds_the_first_closed_frame(
+    t: int, first_closed: int, n: int
+) -> None:
+    gripper = np.arange(t) >= first_closed
+    message = background_contact_message(gripper, n, "where")
+    expected = first_closed < min(t, n)
+    assert (message is not None) == expected
+    if expected:
+        assert f"from frame {first_closed} on" in message

@@ -2,8 +2,9 @@
 
 Data flow for one control step (LeRobot-style keys)::
 
-    observation.images.<camera>  (B, 3, H, W) in [0, 1] --ImageNet norm--> shared ResNet-18
-        --> layer4 map --1x1 conv--> (B, h*w, dim) per camera, DETR 2-D sine positions
+    observation.images.<camera>  (B, 3, H, W) in [0, 1] --ImageNet norm--> shared camera CNN
+        (timm ``vision_backbone``, ResNet-18 by default) --> last feature map --1x1 conv-->
+        (B, h*w, dim) per camera, DETR 2-D sine positions
     observation.tactile.<sensor> (B, C, H', W') model-ready (see tactile_zoo.transforms)
         --> one tactile encoder shared by all sensors --> (B, Nt, Dt) per sensor
     fusion(visual (B, Nv, dim), tactile (B, S*Nt, Dt), observation.gripper_closed (B,))
@@ -11,14 +12,22 @@ Data flow for one control step (LeRobot-style keys)::
 
 Cameras with the same image size go through the backbone in one call, and so do all tactile
 sensors, which is what makes a policy step cheap.
+
+A tactile encoder that stays frozen in the policy (``frozen_in_policy`` or a CLIP fusion) must
+hold trained weights: :func:`build` logs a warning when it holds its random initialisation
+(:attr:`ObservationEncoder.tactile_weights_missing`), and the training tasks refuse it unless
+``allow_random_frozen`` is set.
 """
 
 from __future__ import annotations
 
 import contextlib
+import difflib
+import logging
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -30,11 +39,141 @@ from .constants import (
     OBSERVATION_PREFIX,
     TACTILE_PREFIX,
 )
-from .hub import PretrainedMixin, resolve_weight_source
+from .hub import (
+    PretrainedMixin,
+    WeightSource,
+    load_state_dict_strict,
+    read_state_dict,
+    resolve_weight_source,
+)
 from .pos_embed import sine_1d, sine_2d
 from .protocols import Fusion, TactileEncoder
-from .registry import create_encoder, create_fusion, register_factory, set_build_config
+from .registry import (
+    build_kwargs,
+    create_encoder,
+    create_fusion,
+    register_factory,
+    set_build_config,
+)
 from .validation import check_flags, check_images
+
+if TYPE_CHECKING:
+    from .encoders.resnet import ResNetEncoder
+
+logger = logging.getLogger(__name__)
+
+#: The study's camera backbone (LeRobot's ACT default too).
+DEFAULT_VISION_BACKBONE = "resnet18"
+#: Camera values may leave [0, 1] by this much (resampling, augmentation) before a forward
+#: refuses them: 0..255 images and ImageNet-normalised ones both fall far outside.
+CAMERA_RANGE_SLACK = 0.5
+
+
+def tactile_weights_missing(encoder: object, frozen: bool) -> bool:
+    """Whether ``encoder`` is kept ``frozen`` yet holds its random initialisation.
+
+    True for a library component (a :class:`~tactile_zoo.hub.PretrainedMixin`) whose
+    ``weights_source`` is ``None`` (nothing was loaded into it); an encoder of another kind
+    cannot say, and counts as loaded.
+    """
+    return frozen and isinstance(encoder, PretrainedMixin) and encoder.weights_source is None
+
+
+def random_frozen_message(name: str | None, *, config: bool = False) -> str:
+    """Why a frozen random tactile encoder is refused, and how to get its weights.
+
+    ``config`` phrases the remedies as training-config keys instead of ``build()`` arguments.
+    """
+    if config:
+        pretrained, checkpoint = "tactile_pretrained: true", "tactile_checkpoint: <folder>"
+    else:
+        pretrained, checkpoint = "tactile_pretrained=True", "tactile_checkpoint=<folder>"
+    message = (
+        f"the tactile encoder {name!r} is frozen in the policy (frozen_in_policy, or a CLIP "
+        "fusion) but holds its random initialisation: nothing was loaded into it, so the "
+        "policy would learn from fixed random features. Get its weights with "
+        f"{pretrained} (the released weights, from the hub or, offline, the Hugging Face "
+        f"cache), with {checkpoint} (a save_pretrained folder, e.g. a pretraining run's "
+        "export/, or an upstream checkpoint file), or pretrain it first: tactile-zoo train "
+        "with task: sarl|unit|sparsh. Weights loaded by hand (load_state_dict) are not seen: "
+        "set encoder.weights_source to where they came from"
+    )
+    if config:
+        message += "; allow_random_frozen: true trains on the random encoder anyway"
+    return message
+
+
+def refuse_random_frozen(
+    task: str, name: str | None, encoder: object, *, frozen: bool, allow: bool
+) -> None:
+    """The training tasks' guard: ``ValueError`` (config phrasing of
+    :func:`random_frozen_message`) when ``encoder`` is kept ``frozen`` with random weights and
+    the config does not ``allow`` it (``allow_random_frozen``)."""
+    if tactile_weights_missing(encoder, frozen) and not allow:
+        raise ValueError(f"task {task}: {random_frozen_message(name, config=True)}")
+
+
+def _camera_weights(backbone: str) -> WeightSource:
+    """The ImageNet weights of a timm camera backbone: the study's pinned ResNet-18, else the
+    hub repository of timm's default pretrained tag (unpinned)."""
+    from timm.models import get_pretrained_cfg
+
+    from .encoders.resnet import RESNET18_WEIGHTS
+
+    if backbone == DEFAULT_VISION_BACKBONE:
+        return RESNET18_WEIGHTS
+    cfg = get_pretrained_cfg(backbone)
+    repo = getattr(cfg, "hf_hub_id", None) if cfg is not None else None
+    if not repo:
+        raise ValueError(
+            f"vision_backbone {backbone!r}: timm names no hub repository with pretrained weights "
+            "for it; use vision_pretrained=False or another backbone"
+        )
+    return WeightSource(
+        repo_id=repo, files=("model.safetensors",), licence=str(cfg.license or "unknown")
+    )
+
+
+def create_camera_encoder(
+    backbone: str = DEFAULT_VISION_BACKBONE,
+    *,
+    pretrained: bool = False,
+    cache_dir: str | None = None,
+) -> ResNetEncoder:
+    """The camera CNN: any timm CNN by name, classifier removed, BatchNorm frozen.
+
+    Args:
+        backbone: timm model name (``timm.list_models()``), LeRobot's ``vision_backbone``;
+            its ``forward_features`` map is what the policy sees.
+        pretrained: Load ImageNet weights (:func:`_camera_weights`) from the hub or its cache.
+        cache_dir: Hugging Face cache folder.
+
+    Raises:
+        ValueError: ``backbone`` is no timm model (the message lists close names).
+    """
+    import timm
+
+    from .encoders.resnet import ResNetConfig, ResNetEncoder
+
+    if not isinstance(backbone, str) or not timm.is_model(backbone):
+        close = difflib.get_close_matches(str(backbone), timm.list_models(), n=3, cutoff=0.7)
+        hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
+        raise ValueError(
+            f"vision_backbone: {backbone!r} is not a timm model{hint}; expected a CNN name from "
+            "timm.list_models(), e.g. 'resnet18'"
+        )
+    encoder = ResNetEncoder(ResNetConfig(arch=backbone))
+    if pretrained:
+        source = _camera_weights(backbone)
+        path = resolve_weight_source(source, cache_dir=cache_dir)
+        state = read_state_dict(path)
+        classifier = encoder.backbone.pretrained_cfg.get("classifier") or ()
+        heads = (classifier,) if isinstance(classifier, str) else tuple(classifier)
+        # The classifier is not built (num_classes=0); other families name it unlike ResNet's fc.
+        state = {k: v for k, v in state.items() if not k.startswith(tuple(f"{h}." for h in heads))}
+        load_state_dict_strict(encoder, encoder.checkpoint_filter(state), source=str(path))
+        encoder.weights_source = str(path)
+    return encoder
 
 
 class ObservationEncoder(PretrainedMixin, nn.Module):
@@ -47,6 +186,8 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
         dim: Token width ``D`` of the output (ACT's ``dim_model``).
         tactile_encoder: Encoder shared by all tactile sensors, or ``None`` (vision only).
         fusion: Fusion layer joining visual and tactile tokens, or ``None`` (vision only).
+        vision_backbone: timm CNN name of the camera encoder (random weights here;
+            :func:`build` loads ImageNet ones).
 
     ``forward(obs) -> (tokens (B, N, D), pos (1, N, D))``. After a forward,
     :attr:`token_groups` maps ``"camera.<name>"`` / ``"tactile.<name>"`` to the slice of the
@@ -61,10 +202,9 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
         dim: int,
         tactile_encoder: TactileEncoder | None,
         fusion: Fusion | None,
+        vision_backbone: str = DEFAULT_VISION_BACKBONE,
     ) -> None:
         super().__init__()
-        from .encoders.resnet import ResNetConfig, ResNetEncoder
-
         if not cameras:
             raise ValueError("ObservationEncoder needs at least one camera")
         if len(set(cameras)) != len(cameras) or len(set(tactile_sensors)) != len(tactile_sensors):
@@ -79,7 +219,8 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
         self.cameras = tuple(cameras)
         self.tactile_sensors = tuple(tactile_sensors)
         self.dim = dim
-        self.camera_encoder = ResNetEncoder(ResNetConfig())
+        self.vision_backbone = vision_backbone
+        self.camera_encoder = create_camera_encoder(vision_backbone)
         self.camera_proj = nn.Conv2d(self.camera_encoder.embed_dim, dim, kernel_size=1)
         self.tactile_encoder = tactile_encoder
         self.fusion = fusion
@@ -103,6 +244,12 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
         return bool(self.tactile_encoder.frozen_in_policy) or bool(
             getattr(self.fusion, "freezes_tactile_encoder", False)
         )
+
+    @property
+    def tactile_weights_missing(self) -> bool:
+        """Whether the tactile encoder is frozen in the policy yet holds random weights (its
+        ``weights_source`` is ``None``): see :func:`tactile_weights_missing`."""
+        return tactile_weights_missing(self.tactile_encoder, self.tactile_frozen)
 
     @property
     def uses_gripper_state(self) -> bool:
@@ -149,7 +296,7 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
         images: list[torch.Tensor] = []
         for key in (CAMERA_PREFIX + c for c in self.cameras):
             b = images[0].shape[0] if images else None  # the first camera sets the batch size
-            images.append(check_images(self._require(obs, key), key, channels=3, batch=b))
+            images.append(self._camera_image(self._require(obs, key), key, b))
         batch = images[0].shape[0]
         visual, camera_grids = self._encode_cameras(images)
         if self.tactile_encoder is None:
@@ -172,6 +319,31 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
         self.token_groups = groups
         return tokens, pos
 
+    @staticmethod
+    def _camera_image(x: object, key: str, batch: int | None) -> torch.Tensor:
+        """A camera batch ``(B, 3, H, W)``, float RGB in [0, 1] (up to
+        :data:`CAMERA_RANGE_SLACK`); raw frames are pointed at the policy's preprocessor."""
+        raw = isinstance(x, np.ndarray) or (isinstance(x, torch.Tensor) and x.dtype == torch.uint8)
+        if raw:
+            raise TypeError(
+                f"{key}: expected a floating-point image batch (B, 3, H, W) with RGB values in "
+                f"[0, 1], got a {type(x).__name__} of dtype {x.dtype} and shape "
+                f"{tuple(x.shape)}; raw uint8 (H, W, 3) camera frames go through the policy's "
+                "preprocessor (policy.preprocessor(raw_obs), which policy.select_action(raw_obs) "
+                "calls), or divide by 255 and permute to (B, 3, H, W) yourself"
+            )
+        x = check_images(x, key, channels=3, batch=batch)
+        lo, hi = torch.aminmax(x.detach())
+        lo_v, hi_v = float(lo), float(hi)
+        if lo_v < -CAMERA_RANGE_SLACK or hi_v > 1.0 + CAMERA_RANGE_SLACK:
+            raise ValueError(
+                f"{key}: expected RGB values in [0, 1] (uint8 / 255, before ImageNet "
+                f"normalisation, which the encoder applies itself), got values in "
+                f"[{lo_v:.4g}, {hi_v:.4g}]; scale 0..255 images by 1/255, or pass raw uint8 "
+                "frames through policy.preprocessor"
+            )
+        return x
+
     def _encode_cameras(
         self, images: list[torch.Tensor]
     ) -> tuple[torch.Tensor, list[tuple[int, int]]]:
@@ -183,7 +355,14 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
         for idxs in by_size.values():
             x = images[idxs[0]] if len(idxs) == 1 else torch.cat([images[i] for i in idxs])
             x = (x - self.image_mean) / self.image_std
-            fmap = self.camera_proj(self.camera_encoder.backbone.forward_features(x))
+            features = self.camera_encoder.backbone.forward_features(x)
+            if features.dim() != 4:
+                raise ValueError(
+                    f"vision_backbone {self.vision_backbone!r} returned features of shape "
+                    f"{tuple(features.shape)}; a camera backbone must be a CNN whose "
+                    "forward_features gives a (B, C, h, w) map"
+                )
+            fmap = self.camera_proj(features)
             grid = (fmap.shape[-2], fmap.shape[-1])
             chunks = fmap.flatten(2).transpose(1, 2).chunk(len(idxs))
             for i, chunk in zip(idxs, chunks, strict=True):
@@ -264,8 +443,9 @@ def build(
     *,
     cameras: Sequence[str] = ("wrist", "side"),
     tactile_sensors: Sequence[str] = ("left", "right"),
-    dim: int = 512,
-    vision_pretrained: bool = False,
+    dim: int | None = None,
+    vision_backbone: str = DEFAULT_VISION_BACKBONE,
+    vision_pretrained: bool = True,
     tactile_pretrained: bool = False,
     tactile_checkpoint: str | None = None,
     encoder_kwargs: Mapping[str, Any] | None = None,
@@ -280,8 +460,12 @@ def build(
         fusion: Fusion name (see :func:`tactile_zoo.list_fusions`); ignored without an encoder.
         cameras: Camera names, read from ``observation.images.<name>``.
         tactile_sensors: Tactile sensor names, read from ``observation.tactile.<name>``.
-        dim: Output token width (ACT's ``dim_model``).
-        vision_pretrained: Initialise the camera ResNet-18 from ImageNet (hub or cache).
+        dim: Output token width (ACT's ``dim_model``); ``None``: the width a fusion
+            ``checkpoint`` folder was saved with, else 512.
+        vision_backbone: timm CNN of the cameras (LeRobot's ``vision_backbone``; the study's
+            ``resnet18``); saved with the module.
+        vision_pretrained: Initialise the camera CNN from ImageNet (hub or cache), as the study
+            and the training tasks do; ``False`` keeps it random (offline tests).
         tactile_pretrained: Load the tactile encoder's released weights.
         tactile_checkpoint: Or load the tactile encoder from this local checkpoint.
         encoder_kwargs: Architecture overrides for the tactile encoder.
@@ -291,7 +475,43 @@ def build(
 
     Returns:
         An :class:`ObservationEncoder`; ``save_pretrained`` / ``from_pretrained`` round-trip it.
+        A warning is logged when its tactile encoder is frozen in the policy but holds random
+        weights (see :func:`random_frozen_message`).
     """
+    module = _build(
+        encoder,
+        fusion,
+        cameras=cameras,
+        tactile_sensors=tactile_sensors,
+        dim=dim,
+        vision_backbone=vision_backbone,
+        vision_pretrained=vision_pretrained,
+        tactile_pretrained=tactile_pretrained,
+        tactile_checkpoint=tactile_checkpoint,
+        encoder_kwargs=encoder_kwargs,
+        fusion_kwargs=fusion_kwargs,
+        cache_dir=cache_dir,
+    )
+    if module.tactile_weights_missing:
+        logger.warning("tactile_zoo.build: %s", random_frozen_message(encoder))
+    return module
+
+
+def _build(
+    encoder: str | None,
+    fusion: str,
+    *,
+    cameras: Sequence[str],
+    tactile_sensors: Sequence[str],
+    dim: int | None,
+    vision_backbone: str,
+    vision_pretrained: bool,
+    tactile_pretrained: bool,
+    tactile_checkpoint: str | None,
+    encoder_kwargs: Mapping[str, Any] | None,
+    fusion_kwargs: Mapping[str, Any] | None,
+    cache_dir: str | None,
+) -> ObservationEncoder:
     encoder_kwargs = dict(encoder_kwargs or {})
     fusion_kwargs = dict(fusion_kwargs or {})
     tactile_encoder: TactileEncoder | None = None
@@ -306,22 +526,33 @@ def build(
             **encoder_kwargs,
         )
         sensors = tuple(tactile_sensors)
-        dims = dict(
-            dim=dim, tactile_dim=tactile_encoder.embed_dim, num_tactile_sensors=len(sensors)
+        dims: dict[str, Any] = dict(
+            tactile_dim=tactile_encoder.embed_dim, num_tactile_sensors=len(sensors)
         )
+        if dim is not None or "checkpoint" not in fusion_kwargs:  # else the folder's dim
+            dims["dim"] = 512 if dim is None else dim
         fusion_module = create_fusion(fusion, **{**dims, **fusion_kwargs})
+        dim = fusion_module.dim
+        # Record what built the parts (a checkpoint folder's config included), never the
+        # checkpoint paths: the saved weights are in this module's own safetensors.
+        encoder_kwargs = build_kwargs(tactile_encoder) or encoder_kwargs
+        fusion_kwargs = {
+            k: v
+            for k, v in (build_kwargs(fusion_module) or fusion_kwargs).items()
+            if k not in ("checkpoint", "dim", "tactile_dim", "num_tactile_sensors")
+        }
+    dim = 512 if dim is None else dim
     module = ObservationEncoder(
         cameras=cameras,
         tactile_sensors=sensors,
         dim=dim,
         tactile_encoder=tactile_encoder,
         fusion=fusion_module,
+        vision_backbone=vision_backbone,
     )
     if vision_pretrained:
-        from .encoders.resnet import RESNET18_WEIGHTS
-
-        module.camera_encoder.load_checkpoint(
-            resolve_weight_source(RESNET18_WEIGHTS, cache_dir=cache_dir)
+        module.camera_encoder = create_camera_encoder(
+            vision_backbone, pretrained=True, cache_dir=cache_dir
         )
     set_build_config(
         module,
@@ -333,6 +564,7 @@ def build(
             "cameras": list(cameras),
             "tactile_sensors": list(sensors),
             "dim": dim,
+            "vision_backbone": vision_backbone,
             "encoder_kwargs": encoder_kwargs,
             "fusion_kwargs": fusion_kwargs,
         },
@@ -341,9 +573,21 @@ def build(
 
 
 def _from_config(name: str, kwargs: dict[str, Any]) -> ObservationEncoder:
+    """Rebuild a saved module for its weights to be loaded: nothing is downloaded (every weight
+    is in the folder's safetensors) and the random-frozen warning is not due yet."""
+    kwargs = dict(kwargs)
     encoder = kwargs.pop("encoder")
     fusion = kwargs.pop("fusion") or "concat"
-    return build(encoder, fusion, **kwargs)
+    kwargs.setdefault("vision_backbone", DEFAULT_VISION_BACKBONE)  # folders saved before it
+    return _build(
+        encoder,
+        fusion,
+        vision_pretrained=False,
+        tactile_pretrained=False,
+        tactile_checkpoint=None,
+        cache_dir=None,
+        **kwargs,
+    )
 
 
 register_factory("observation_encoder", _from_config)

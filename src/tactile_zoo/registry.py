@@ -16,10 +16,13 @@ module through the factory of its kind and loads the weights.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import fnmatch
 import importlib
+import inspect
 import logging
+import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,13 +34,17 @@ from .hub import (
     CheckpointFormatError,
     PretrainedMixin,
     WeightSource,
+    _dataclass_hint,
+    check_saved_identity,
     init_kwargs,
     load_pretrained,
     resolve_weight_source,
+    saved_config,
     set_config_builder,
     to_jsonable,
 )
 from .protocols import Fusion, TactileEncoder, check_encoder, check_fusion
+from .validation import unknown_field_error
 
 logger = logging.getLogger(__name__)
 
@@ -83,6 +90,8 @@ class Entry:
         summary: One line shown by ``tactile-zoo list``.
         no_weights_hint: For components without hub weights, what ``pretrained=True`` should tell
             the user instead (e.g. where the upstream checkpoint lives and how to pass it).
+        config: The dataclass whose fields are the builder's keyword arguments, or ``None`` to
+            infer it (see :meth:`arguments`).
     """
 
     name: str
@@ -91,6 +100,29 @@ class Entry:
     licence: str
     summary: str
     no_weights_hint: str | None = None
+    config: type | None = None
+
+    def arguments(self) -> list[str] | None:
+        """The keyword arguments the builder accepts, or ``None`` when that cannot be told.
+
+        They are ``config``'s fields; or the builder's own parameters when it takes no
+        ``**kwargs``; or else the fields of the dataclass that the built class's ``__init__``
+        annotates its ``config`` argument with (``def resnet18(**overrides) -> ResNetEncoder``
+        and ``ResNetEncoder.__init__(config: ResNetConfig | None)`` give ``ResNetConfig``).
+        """
+        config = self.config
+        if config is None:
+            params = list(inspect.signature(self.builder).parameters.values())
+            if not any(p.kind is p.VAR_KEYWORD for p in params):
+                return [
+                    p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+                ]
+            try:
+                built = typing.get_type_hints(self.builder).get("return")
+            except (NameError, TypeError):  # an annotation that cannot be resolved at runtime
+                return None
+            config = _dataclass_hint(built, "config") if isinstance(built, type) else None
+        return [f.name for f in dataclasses.fields(config)] if config is not None else None
 
 
 class Registry:
@@ -115,8 +147,13 @@ class Registry:
         licence: str | None = None,
         summary: str | None = None,
         no_weights_hint: str | None = None,
+        config: type | None = None,
     ) -> Callable[[BuilderT], BuilderT]:
-        """Decorator registering a builder under ``name``; a name can be registered once."""
+        """Decorator registering a builder under ``name``; a name can be registered once.
+
+        ``config`` (a dataclass) declares the builder's keyword arguments when they cannot be
+        inferred (see :meth:`Entry.arguments`); unknown ones are then refused by name.
+        """
 
         def decorator(builder: BuilderT) -> BuilderT:
             owner = self._entries[name].builder.__module__ if name in self._entries else None
@@ -132,6 +169,7 @@ class Registry:
                 licence=licence or (weights.licence if weights else "unknown"),
                 summary=summary or (doc[0] if doc else ""),
                 no_weights_hint=no_weights_hint,
+                config=config,
             )
             return builder
 
@@ -198,22 +236,28 @@ def create_encoder(
         name: Registry name (see :func:`list_encoders`).
         pretrained: Load the released weights of this variant through the Hugging Face hub
             (works offline from the cache).
-        checkpoint: Load weights from a local path instead: a folder from ``save_pretrained``,
-            or an upstream checkpoint in the layout the encoder documents.
+        checkpoint: Load weights from a local path instead: a folder from ``save_pretrained``
+            (the encoder is then built from the folder's own ``config.json``), or an upstream
+            checkpoint in the layout the encoder documents.
         strict: Refuse missing, unexpected or mis-shaped keys (default).
         cache_dir: Hugging Face cache folder for ``pretrained=True``.
-        **overrides: Architecture arguments of the encoder's config.
+        **overrides: Architecture arguments of the encoder's config. With a saved folder they
+            may only repeat what its config says.
 
     Raises:
         KeyError: unknown ``name``.
-        ValueError: both ``pretrained`` and ``checkpoint`` given, or no released weights.
+        ValueError: both ``pretrained`` and ``checkpoint`` given, no released weights, or an
+            unknown override (``unknown field 'img_szie' (did you mean 'img_size'?)``).
+        CheckpointConfigError: ``checkpoint`` is a saved folder of another component, or an
+            override contradicts its config (naming the field).
     """
     entry = ENCODERS.get(name)
     if pretrained and checkpoint is not None:
         raise ValueError("pass either pretrained=True or checkpoint=..., not both")
-    model = entry.builder(**overrides)
+    kwargs = _build_kwargs(ENCODERS, entry, overrides, checkpoint)
+    model = entry.builder(**kwargs)
     check_encoder(model, name)
-    set_build_config(model, "encoder", name, overrides)
+    set_build_config(model, "encoder", name, kwargs)
     _load_weights(model, entry, pretrained, checkpoint, strict, cache_dir)
     return model
 
@@ -221,16 +265,47 @@ def create_encoder(
 def create_fusion(name: str, **kwargs: Any) -> Fusion:
     """Build a registered fusion layer; ``kwargs`` go to its builder (``dim``, ``tactile_dim``, ...).
 
+    ``checkpoint=`` loads a fusion folder from ``save_pretrained`` (e.g. a CLIP pretraining's
+    ``export/fusion``); the fusion is then built from the folder's own ``config.json``, and
+    ``kwargs`` may only repeat what it says.
+
     Raises:
         KeyError: unknown ``name``.
+        ValueError: an unknown argument, naming the closest known one.
+        CheckpointConfigError: ``checkpoint`` holds another fusion (``clip_t`` as ``clip_r``),
+            or an argument contradicts its config (naming the field).
     """
     entry = FUSIONS.get(name)
     checkpoint = kwargs.pop("checkpoint", None)
+    kwargs = _build_kwargs(FUSIONS, entry, kwargs, checkpoint)
     model = entry.builder(**kwargs)
     check_fusion(model, name)
     set_build_config(model, "fusion", name, kwargs)
     _load_weights(model, entry, False, checkpoint, True, None)
     return model
+
+
+def _build_kwargs(
+    registry: Registry,
+    entry: Entry,
+    overrides: Mapping[str, Any],
+    checkpoint: str | Path | None,
+) -> dict[str, Any]:
+    """The builder's arguments: unknown ones refused, a saved folder's config underneath.
+
+    The overrides win here; where they contradict the folder, loading the weights raises
+    (:meth:`~tactile_zoo.hub.PretrainedMixin.load_checkpoint` compares the built module with
+    the folder's config, defaults included).
+    """
+    known = entry.arguments()
+    unknown = set(overrides) - set(known or overrides)
+    if unknown:
+        raise unknown_field_error(f"{registry.kind} {entry.name!r}", unknown, known or ())
+    saved = saved_config(checkpoint) if checkpoint is not None else None
+    if saved is None:
+        return dict(overrides)
+    check_saved_identity(saved, registry.kind, entry.name, str(checkpoint))
+    return {**saved["kwargs"], **overrides}
 
 
 def _load_weights(
@@ -270,6 +345,13 @@ def register_factory(kind: str, factory: Factory) -> None:
 def set_build_config(module: nn.Module, kind: str, name: str, kwargs: Mapping[str, Any]) -> None:
     """Record what built ``module`` so that ``save_pretrained`` writes it to config.json."""
     module._tz_build_config = {"kind": kind, "name": name, "kwargs": to_jsonable(dict(kwargs))}
+
+
+def build_kwargs(module: nn.Module) -> dict[str, Any] | None:
+    """The arguments :func:`create_encoder` / :func:`create_fusion` built ``module`` with (a
+    checkpoint folder's config included), or ``None`` for a module built otherwise."""
+    record = module.__dict__.get("_tz_build_config")
+    return dict(record["kwargs"]) if record is not None else None
 
 
 def get_build_config(module: nn.Module) -> dict[str, Any]:

@@ -2,18 +2,37 @@
 
 Every check raises ``TypeError`` (wrong type or dtype) or ``ValueError`` (wrong shape or
 value) with a message that says what was expected and what arrived, so a bad input never
-surfaces as a shape error from deep inside torch.
+surfaces as a shape error from deep inside torch. Two helpers build messages for their callers
+instead: :func:`unknown_field_error` (the did-you-mean error of configs and builder arguments)
+and :func:`background_contact_message` (a warning text for a contaminated tactile background).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import difflib
+from collections.abc import Iterable, Sequence
+from typing import Any
 
+import numpy as np
 import torch
 
 
 def _fmt_shape(shape: Sequence[object]) -> str:
     return "(" + ", ".join(str(s) for s in shape) + ")"
+
+
+def unknown_field_error(owner: str, unknown: Iterable[str], known: Iterable[str]) -> ValueError:
+    """``<owner>: unknown field 'stepz' (did you mean 'steps'?); known: ...``, for the caller to raise.
+
+    The one message for a misspelt key, whether it is a config file's field, a ``--set``
+    override or an ``encoder_kwargs`` / ``fusion_kwargs`` entry.
+    """
+    known = sorted(known)
+    parts = []
+    for name in sorted(unknown):
+        close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+        parts.append(f"{name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+    return ValueError(f"{owner}: unknown field {', '.join(parts)}; known: {', '.join(known)}")
 
 
 def check_tensor(x: object, name: str) -> torch.Tensor:
@@ -149,3 +168,25 @@ def check_vector_batch(x: object, name: str, *, dim: int, batch: int | None = No
         raise ValueError(f"{name}: expected batch size {batch}, got shape {_fmt_shape(x.shape)}")
     check_finite(x, name)
     return x
+
+
+def background_contact_message(
+    gripper_closed: Any, num_frames: int, where: str = "tactile background"
+) -> str | None:
+    """Why the background of one sensor's episode is contaminated, or ``None`` when it is not.
+
+    :func:`tactile_zoo.transforms.estimate_background` averages the first ``num_frames`` frames
+    whatever they show; a frame with the gripper closed among them puts the contact into the
+    background, and it is then subtracted from every frame. This is the one check of that, for a ``(T,)`` bool
+    ``gripper_closed`` of the same episode; ``where`` (an episode file and a sensor) starts the
+    message, which names the ``num_background_frames`` setting.
+    """
+    closed = np.flatnonzero(np.asarray(gripper_closed, dtype=bool).reshape(-1)[:num_frames])
+    if len(closed) == 0:
+        return None
+    return (
+        f"{where}: the gripper is closed from frame {int(closed[0])} on, within the first "
+        f"num_background_frames={num_frames} frames averaged into the tactile background, so "
+        "contact is subtracted from every frame; record blank frames before the grasp or set "
+        f"num_background_frames to at most {int(closed[0])}"
+    )

@@ -11,10 +11,12 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from torch import nn
+from torch.utils.data import default_collate
 
 import tactile_zoo as tz
 from tactile_zoo.act import ACTConfig, ACTPolicy
 from tactile_zoo.act.policy import MultiHeadAttention
+from tactile_zoo.data import EpisodeDataset
 
 from .test_ensemble import offline_ensemble
 from .tiny import ACTION_DIM, CHUNK, STATE_DIM, tiny_batch, tiny_config, tiny_policy
@@ -70,7 +72,7 @@ def test_vision_only_parameter_count_matches_lerobot_defaults() -> None:
     5,384,832 + final LayerNorm 1,024; projections, CLS, 1-D and query embeddings and head.
     """
     with torch.device("meta"):
-        obs = tz.build(None, cameras=("top",))
+        obs = tz.build(None, cameras=("top",), vision_pretrained=False)
         policy = ACTPolicy(ACTConfig(chunk_size=100), obs, action_dim=14, state_dim=14)
     d, f, a, s, z, k = 512, 3200, 14, 14, 32, 100
     attn = 4 * d * d + 4 * d
@@ -329,6 +331,62 @@ def test_action_queue_executes_n_action_steps_per_chunk() -> None:
     assert index(calls[-1]) == 1
 
 
+# --------------------------------------------------------------------------- action modes
+
+
+def _delta_policy() -> ACTPolicy:
+    obs = tz.build(None, cameras=("wrist", "side"), dim=32, vision_pretrained=False)
+    return ACTPolicy(tiny_config(action_mode="delta"), obs, action_dim=8, state_dim=8).eval()
+
+
+def test_delta_actions_convert_back_to_the_recorded_absolute_targets(synthetic_dir: Path) -> None:
+    """A policy that predicts the dataset's normalised delta chunk exactly returns the recorded
+    absolute targets (padded steps: the last target, as in the absolute dataset)."""
+    delta = EpisodeDataset(synthetic_dir, chunk_size=CHUNK, action_mode="delta")
+    absolute = EpisodeDataset(synthetic_dir, chunk_size=CHUNK)
+    policy = _delta_policy()
+    assert policy.delta_dims == 7
+    policy.set_normalization(delta.stats())
+    assert not torch.equal(policy.action_mean, absolute.stats()["action"]["mean"])
+
+    def exact(batch, state, *args, **kwargs):  # the normalised targets of the batch itself
+        return (batch["action"] - policy.action_mean) / policy.action_std, None, None, []
+
+    policy._run = exact  # type: ignore[method-assign]
+    indices = [0, 7, 29, 30, 55, 59]  # both episodes, windows running past their ends
+    batch = default_collate([delta[i] for i in indices])
+    expected = default_collate([absolute[i] for i in indices])["action"]
+    torch.testing.assert_close(policy.predict_action_chunk(batch), expected, rtol=0, atol=1e-5)
+    policy.reset()
+    torch.testing.assert_close(policy.select_action(batch), expected[:, 0], rtol=0, atol=1e-5)
+
+
+def test_action_mode_is_saved_with_the_policy(tmp_path: Path) -> None:
+    policy = _delta_policy()
+    policy.set_normalization(
+        {
+            k: {"mean": torch.randn(8), "std": torch.rand(8) + 0.5}
+            for k in ("observation.state", "action")
+        }
+    )
+    b = {
+        "observation.images.wrist": torch.rand(2, 3, 32, 32),
+        "observation.images.side": torch.rand(2, 3, 32, 32),
+        "observation.state": torch.randn(2, 8),
+    }
+    expected = policy.predict_action_chunk(b)
+    policy.save_pretrained(tmp_path / "policy")
+    saved = json.loads((tmp_path / "policy" / "config.json").read_text())
+    assert saved["kwargs"]["config"]["action_mode"] == "delta"
+    loaded = ACTPolicy.from_pretrained(tmp_path / "policy").eval()
+    assert loaded.config.action_mode == "delta" and loaded.delta_dims == 7
+    assert torch.equal(loaded.predict_action_chunk(b), expected)
+    with pytest.raises(ValueError, match=r"action_mode must be one of \('absolute', 'delta'\)"):
+        ACTConfig(action_mode="relative")
+    with pytest.raises(ValueError, match=r"delta_dims must be an int in .*\[1, 3\].*got 5"):
+        tiny_policy(action_mode="delta", delta_dims=5)  # action_dim 3, state_dim 4
+
+
 # --------------------------------------------------------------------------- bad inputs
 
 
@@ -378,7 +436,7 @@ def test_bad_inputs_raise_clear_errors() -> None:
 
 
 def test_constructor_checks() -> None:
-    obs = tz.build(None, cameras=("wrist",), dim=16)
+    obs = tz.build(None, cameras=("wrist",), dim=16, vision_pretrained=False)
     with pytest.raises(ValueError, match="dim=16 tokens but config.dim_model=32"):
         ACTPolicy(tiny_config(), obs, action_dim=3, state_dim=4)
     with pytest.raises(ValueError, match="action_dim must be a positive int"):

@@ -42,6 +42,7 @@ def tiny_policy(
         "resnet18" if tactile else None,
         cameras=cameras,
         dim=DIM,
+        vision_pretrained=False,
         encoder_kwargs=encoder_kwargs if tactile else None,
     )
     return ACTPolicy(tiny_config(**overrides), obs, action_dim=ACTION_DIM, state_dim=STATE_DIM)

@@ -300,3 +300,47 @@ def test_in_memory_episodes_serve_the_same_items_as_their_files(episodes_dir: Pa
         assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     tactile_only = EpisodeDataset(paths, cameras=(), tactile_transform=_tt(SINGLE))
     assert not any(k.startswith("observation.images.") for k in tactile_only[0])
+
+
+# --------------------------------------------------------------------------- action modes
+
+
+@given(chunk=st.integers(1, 12), t=st.integers(0, LENGTHS[1] - 1))
+def test_delta_chunks_are_relative_to_the_state_at_t(
+    episodes_dir: Path, chunk: int, t: int
+) -> None:
+    absolute = EpisodeDataset(episodes_dir, chunk_size=chunk)
+    delta = EpisodeDataset(episodes_dir, chunk_size=chunk, action_mode="delta")
+    assert delta.delta_dims == 7 and absolute.delta_dims == 0  # 7 joints + gripper command
+    a, d = absolute[(1, t)], delta[(1, t)]
+    state = a["observation.state"]
+    # Joints: every step of the chunk minus the state at t (padded steps included); the gripper
+    # command stays absolute; everything else is the same item.
+    torch.testing.assert_close(d["action"][:, :7], a["action"][:, :7] - state[:7], rtol=0, atol=0)
+    assert torch.equal(d["action"][:, 7], a["action"][:, 7])
+    assert all(torch.equal(a[k], d[k]) for k in a if k != "action")
+
+
+@given(chunk=st.sampled_from([1, 3, 8, 40]), dims=st.sampled_from([None, 3]))
+def test_delta_stats_cover_every_valid_chunk_entry(
+    episodes_dir: Path, chunk: int, dims: int | None
+) -> None:
+    ds = EpisodeDataset(episodes_dir, chunk_size=chunk, action_mode="delta", delta_dims=dims)
+    entries = torch.cat([ds[i]["action"][~ds[i]["action_is_pad"]] for i in range(len(ds))]).double()
+    stats = ds.stats()["action"]
+    torch.testing.assert_close(stats["mean"].double(), entries.mean(0), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(
+        stats["std"].double(), entries.std(0, correction=0), rtol=1e-4, atol=1e-6
+    )
+    # The state's statistics do not depend on the action mode.
+    assert torch.equal(
+        ds.stats()["observation.state"]["std"],
+        EpisodeDataset(episodes_dir).stats()["observation.state"]["std"],
+    )
+
+
+def test_action_mode_arguments_are_checked(episodes_dir: Path) -> None:
+    with pytest.raises(ValueError, match=r"action_mode must be one of \('absolute', 'delta'\)"):
+        EpisodeDataset(episodes_dir, action_mode="relative")
+    with pytest.raises(ValueError, match=r"delta_dims must be an int in .* = \[1, 8\].*got 9"):
+        EpisodeDataset(episodes_dir, action_mode="delta", delta_dims=9)

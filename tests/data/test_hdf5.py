@@ -10,6 +10,7 @@ import pytest
 from tactile_zoo.constants import EPISODE_FORMAT_VERSION
 from tactile_zoo.data import (
     Episode,
+    EpisodeDataset,
     EpisodeWriter,
     episode_path,
     list_episodes,
@@ -17,6 +18,7 @@ from tactile_zoo.data import (
     read_episode_info,
     write_episode,
 )
+from tactile_zoo.data.hdf5 import EpisodeFileError
 
 
 def _episode(t: int = 7, seed: int = 0) -> Episode:
@@ -189,3 +191,71 @@ def test_bad_inputs_and_files_raise_clear_errors(tmp_path: Path) -> None:
         read_episode(tmp_path / "a.hdf5")
     with pytest.raises(FileNotFoundError):
         read_episode(tmp_path / "missing.hdf5")
+
+
+# --------------------------------------------------------------------------- broken files
+
+
+def _truncated(tmp_path: Path) -> Path:
+    path = write_episode(episode_path(tmp_path, 0), _episode(t=20))
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])  # an interrupted copy
+    return path
+
+
+def test_a_truncated_file_is_an_episode_file_error_naming_it(tmp_path: Path) -> None:
+    path = _truncated(tmp_path)
+    for read in (read_episode_info, read_episode):
+        with pytest.raises(EpisodeFileError, match="truncated") as err:
+            read(path)
+        assert err.value.path == path and str(path) in str(err.value)
+    # ... at dataset construction, not at the first batch.
+    with pytest.raises(EpisodeFileError, match="episode_000000.hdf5"):
+        EpisodeDataset(tmp_path)
+    assert isinstance(err.value, ValueError)
+
+
+def _corrupt_chunk(path: Path, key: str, index: int = 0) -> None:
+    with h5py.File(path, "r") as f:
+        chunk = f[key].id.get_chunk_info(index)
+    with path.open("r+b") as fh:
+        fh.seek(chunk.byte_offset + 2)
+        fh.write(b"\xff" * max(1, chunk.size - 4))
+
+
+def test_a_corrupt_chunk_names_the_dataset(tmp_path: Path) -> None:
+    path = write_episode(tmp_path / "ep.hdf5", _episode(t=20))
+    _corrupt_chunk(path, "observations/tactile/left", 3)
+    read_episode_info(path)  # the metadata is intact
+    with pytest.raises(EpisodeFileError) as err:
+        read_episode(path)
+    assert err.value.dataset == "observations/tactile/left"
+    assert "[/observations/tactile/left]" in str(err.value)
+    # A corrupt per-step array fails already when the metadata is read.
+    path = write_episode(tmp_path / "ep2.hdf5", _episode(t=20))
+    _corrupt_chunk(path, "observations/qpos")
+    with pytest.raises(EpisodeFileError, match=r"\[/observations/qpos\]"):
+        read_episode_info(path)
+
+
+def _shorten(f: h5py.File, key: str, n: int) -> None:
+    data = f[key][:n]
+    del f[key]
+    f.create_dataset(key, data=data)
+
+
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda f: _shorten(f, "observations/tactile/left", 15), "has 15 entries"),
+        (lambda f: _shorten(f, "action", 19), r"\[/action\]: has 19 entries"),
+        (lambda f: f.attrs.__delitem__("fps"), "'fps'"),
+        (lambda f: f.__delitem__("observations/qpos"), "missing 'observations/qpos'"),
+    ],
+)
+def test_stream_lengths_and_required_parts_are_checked(tmp_path: Path, mutate, match) -> None:
+    path = write_episode(tmp_path / "ep.hdf5", _episode(t=20))
+    with h5py.File(path, "a") as f:
+        mutate(f)
+    with pytest.raises(EpisodeFileError, match=match):
+        read_episode_info(path)

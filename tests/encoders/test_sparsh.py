@@ -296,12 +296,12 @@ def test_full_size_forward_on_digit_geometry() -> None:
     assert torch.isfinite(tokens).all()
 
 
-def test_real_digit_frames_through_the_spec_pipeline(digit_samples_dir: Path) -> None:
-    import cv2
-
+def test_digit_frames_through_the_spec_pipeline(
+    digit_frames: tuple[np.ndarray, np.ndarray],
+) -> None:
     from tactile_zoo.transforms import for_encoder
 
-    frames = np.stack([cv2.imread(str(p)) for p in sorted(digit_samples_dir.glob("digit_*.png"))])
+    frames = digit_frames[0]
     enc = tz.create_encoder("sparsh", embed_dim=32, depth=1, num_heads=2).eval()
     x = for_encoder(enc, color_order="BGR").process_sequence(frames)
     assert x.shape == (len(frames), 6, 320, 240)

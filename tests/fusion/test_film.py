@@ -88,7 +88,12 @@ def test_modulation_formula() -> None:
 
 def test_uses_gripper_state_through_build() -> None:
     model = tz.build(
-        "resnet18", "film", cameras=("wrist",), dim=16, encoder_kwargs={"img_size": (32, 32)}
+        "resnet18",
+        "film",
+        cameras=("wrist",),
+        dim=16,
+        encoder_kwargs={"img_size": (32, 32)},
+        vision_pretrained=False,
     )
     assert model.uses_gripper_state
     assert "observation.gripper_closed" in model.input_keys

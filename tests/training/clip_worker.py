@@ -53,6 +53,8 @@ def tiny_config(output_dir: str, **overrides: Any) -> dict[str, Any]:
         "encoder_kwargs": {"img_size": [16, 16]},
         "output_dir": output_dir,
         "vision_pretrained": False,
+        # Some runs keep the random tiny encoder frozen (frozen_in_policy): tests, not models.
+        "allow_random_frozen": True,
         "dim": 16,
         "hidden_dim": 32,
         "embed_dim": 8,

@@ -1,8 +1,8 @@
 """Encoder-pretraining fixtures: real-frame DIGIT episodes and tiny configs of sarl/unit/sparsh.
 
-- ``digit_episodes`` / ``digit_episode_dir``: a small demonstration set built from the real
-  frames in ../shared/samples/digit (read in place; skipped where absent), for the tests that
-  check an objective learns.
+- ``digit_episodes`` / ``digit_episode_dir``: a small demonstration set of generated DIGIT
+  contact frames on the bundled background (:func:`build_episodes`), for the tests that check an
+  objective learns.
 - :func:`tiny_pretrain_config` (a flat config mapping, as in a config file) and
   :func:`tiny_pretrain_task` (``(task, RunConfig)``), with :func:`tiny_pretrain_episodes` (random
   frames, always available): a fast run of each pretraining task for the runtime's tests.
@@ -13,7 +13,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import pytest
 import torch
@@ -21,6 +20,7 @@ from torch.utils.data import default_collate
 
 from tactile_zoo.cli import task_class
 from tactile_zoo.data import Episode, write_episode
+from tactile_zoo.data.synthetic import digit_contact_frames
 from tactile_zoo.training import RunConfig
 from tactile_zoo.training.config import split_config
 from tactile_zoo.training.encoder_task import EncoderPretrainTask, PretrainObjective
@@ -102,7 +102,7 @@ def tiny_pretrain_task(
     return cls(config, episodes=episodes), run
 
 
-# --------------------------------------------------------------------------- real DIGIT frames
+# --------------------------------------------------------------------------- DIGIT frames
 
 
 def _augment(frame: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -113,12 +113,14 @@ def _augment(frame: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.clip(shifted * gain + rng.normal(0, 2, frame.shape), 0, 255).astype(np.uint8)
 
 
-def build_episodes(samples: Path, n: int = 2, seed: int = 0) -> list[Episode]:
-    """``n`` episodes of ``T`` steps: blank frames while open, indented frames while closed."""
+def build_episodes(n: int = 2, seed: int = 0) -> list[Episode]:
+    """``n`` episodes of ``T`` steps: blank frames while open, indented frames while closed.
+
+    The frames are :func:`tactile_zoo.data.synthetic.digit_contact_frames` (six contacts on the
+    bundled blank DIGIT frame), so the set needs no file outside the repository.
+    """
     rng = np.random.default_rng(seed)
-    blank = cv2.imread(str(samples / "tacto_bg_digit_240_320.jpg"))  # BGR (320, 240, 3)
-    contacts = [cv2.imread(str(p)) for p in sorted(samples.glob("digit_depth_*.png"))]
-    assert blank is not None and contacts and all(c is not None for c in contacts)
+    contacts, blank = digit_contact_frames(6, seed=seed)
     episodes = []
     for _ in range(n):
         closed = np.zeros(T, dtype=bool)
@@ -143,15 +145,15 @@ def build_episodes(samples: Path, n: int = 2, seed: int = 0) -> list[Episode]:
 
 
 @pytest.fixture()
-def digit_episodes(digit_samples_dir: Path) -> list[Episode]:
-    return build_episodes(digit_samples_dir)
+def digit_episodes() -> list[Episode]:
+    return build_episodes()
 
 
 @pytest.fixture()
-def digit_episode_dir(digit_samples_dir: Path, tmp_path: Path) -> Path:
+def digit_episode_dir(tmp_path: Path) -> Path:
     root = tmp_path / "episodes"
     root.mkdir()
-    for i, ep in enumerate(build_episodes(digit_samples_dir)):
+    for i, ep in enumerate(build_episodes()):
         write_episode(root / f"episode_{i:06d}.hdf5", ep)
     return root
 

@@ -58,6 +58,8 @@ def _values(episodes: Path, out: Path, **overrides: Any) -> dict[str, Any]:
         "dataset": str(episodes),
         "output_dir": str(out),
         "vision_pretrained": False,
+        # The tiny Sparsh of these tests is random and frozen: a test, not a policy to deploy.
+        "allow_random_frozen": True,
         "policy": dict(TINY_POLICY),
         "steps": 4,
         "batch_size": 2,
@@ -254,3 +256,77 @@ def test_two_process_gloo_step_matches_one_process(
     assert one.keys() == two.keys()
     worst = max(float((one[k].double() - two[k].double()).abs().max()) for k in one)
     assert worst <= 1e-6, f"max |params(1 process) - params(2 processes)| = {worst}"
+
+
+# --------------------------------------------------------------------------- silent traps
+
+
+def test_a_random_frozen_encoder_is_refused_before_any_step(episodes: Path, tmp_path: Path) -> None:
+    common = {"encoder": "sparsh", "encoder_kwargs": TINY_SPARSH, "allow_random_frozen": False}
+    with pytest.raises(ValueError, match="frozen in the policy") as info:
+        _train(episodes, tmp_path / "random", **common)
+    for remedy in (
+        "tactile_pretrained: true",
+        "tactile_checkpoint: <folder>",
+        "task: sarl|unit|sparsh",
+        "allow_random_frozen: true",
+    ):
+        assert remedy in str(info.value)
+    assert not (tmp_path / "random" / "checkpoints").exists()
+    assert not (tmp_path / "random" / "metrics.jsonl").is_file()
+
+    # With weights (a checkpoint folder of that encoder) the same run trains.
+    from tactile_zoo.registry import create_encoder
+
+    folder = create_encoder("sparsh", pretrained=False, **TINY_SPARSH).save_pretrained(
+        tmp_path / "sparsh"
+    )
+    result = _train(
+        episodes,
+        tmp_path / "loaded",
+        steps=1,
+        val_every=0,
+        checkpoint_every=0,
+        tactile_checkpoint=str(folder),
+        **common,
+    )
+    assert len(result.losses) == 1
+
+
+def test_vision_pretrained_defaults_agree_with_the_study() -> None:
+    import inspect
+
+    from tactile_zoo.observation import build
+    from tactile_zoo.training.clip import CLIPTaskConfig
+
+    defaults = {
+        "build": inspect.signature(build).parameters["vision_pretrained"].default,
+        "act": ACTTaskConfig(dataset="d").vision_pretrained,
+        "clip": CLIPTaskConfig().vision_pretrained,
+    }
+    assert defaults == {"build": True, "act": True, "clip": True}
+    assert inspect.signature(build).parameters["vision_backbone"].default == "resnet18"
+    assert ACTTaskConfig(dataset="d").vision_backbone == "resnet18"
+
+
+def test_policy_carries_the_datasets_preprocessing_and_action_mode(episodes: Path) -> None:
+    from tactile_zoo.data.hdf5 import list_episodes
+    from tactile_zoo.training.act import build_policy
+
+    config = ACTTaskConfig(
+        dataset=str(episodes),
+        encoder="resnet18",
+        encoder_kwargs={"img_size": [32, 32]},
+        vision_pretrained=False,
+        vision_backbone="resnet10t",
+        num_background_frames=NUM_BG,
+        policy={**TINY_POLICY, "action_mode": "delta"},
+    )
+    paths = list_episodes(episodes)
+    policy, train_ds, val_ds = build_policy(config, paths[:2], paths[2:])
+    assert policy.config.action_mode == "delta" and policy.delta_dims == 7
+    assert train_ds.action_mode == val_ds.action_mode == "delta"
+    assert train_ds.delta_dims == 7
+    assert policy.preprocessor.config.num_background_frames == NUM_BG
+    assert policy.preprocessor.config.tactile_color_order == "BGR"
+    assert policy.obs_encoder.vision_backbone == "resnet10t"

@@ -162,6 +162,7 @@ def test_export_loads_through_build(tmp_path: Path) -> None:
         "clip_t",
         cameras=("wrist",),
         dim=16,
+        vision_pretrained=False,
         encoder_kwargs=TINY_ENC,
         tactile_checkpoint=str(tmp_path / "tactile_encoder"),
         fusion_kwargs={"checkpoint": str(tmp_path / "fusion")},
@@ -267,3 +268,17 @@ def test_two_gloo_processes_match_one_process(tmp_path: Path, free_port: int) ->
     a = load_file(str(tmp_path / "ddp" / "export/tactile_encoder" / "model.safetensors"))
     b = load_file(str(single / "export/tactile_encoder" / "model.safetensors"))
     assert max(float((a[k] - b[k]).abs().mean()) for k in a) < 1e-6
+
+
+def test_clip_refuses_a_random_frozen_encoder_before_training(tmp_path: Path) -> None:
+    config = tiny_config(
+        str(tmp_path / "run"),
+        encoder_kwargs={"img_size": [16, 16], "frozen_in_policy": True},
+        allow_random_frozen=False,
+    )
+    with pytest.raises(ValueError, match=r"task clip_r: .*frozen.*tactile_checkpoint: <folder>"):
+        run_clip(config, tiny_episodes())
+    assert not (tmp_path / "run" / "checkpoints").exists()
+    # A trained (not frozen) baseline needs no weights.
+    trained = tiny_config(str(tmp_path / "ok"), steps=1, allow_random_frozen=False)
+    assert len(run_clip(trained, tiny_episodes()).losses) == 1

@@ -21,12 +21,12 @@ from .conftest import NUM_BG, TINY_SARL, TINY_SARL_OBJECTIVE, build_episodes
 STEPS, BATCH = 2, 4
 
 
-def _fit(samples: str, out: str, grad_accum: int = 1) -> tuple[SARLTask, list[float]]:
+def _fit(out: str, grad_accum: int = 1) -> tuple[SARLTask, list[float]]:
     config = EncoderPretrainConfig(
         encoder_kwargs=TINY_SARL, objective=TINY_SARL_OBJECTIVE, lr=2e-3,
         num_background_frames=NUM_BG,
     )  # fmt: skip
-    task = SARLTask(config, episodes=build_episodes(Path(samples)))
+    task = SARLTask(config, episodes=build_episodes())
     run = RunConfig(
         output_dir=out, steps=STEPS, batch_size=BATCH, grad_accum=grad_accum, amp="off",
         device="cpu",
@@ -34,13 +34,13 @@ def _fit(samples: str, out: str, grad_accum: int = 1) -> tuple[SARLTask, list[fl
     return task, fit(task, run).losses
 
 
-def _worker(rank: int, world: int, port: int, samples: str, out: str) -> None:
+def _worker(rank: int, world: int, port: int, out: str) -> None:
     torch.set_num_threads(1)
     dist.init_process_group(
         "gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world
     )
     try:
-        _, losses = _fit(samples, out)
+        _, losses = _fit(out)
         if rank == 0:
             (Path(out) / "losses.json").write_text(json.dumps(losses))
     finally:
@@ -56,18 +56,16 @@ def _trainable_state(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 
 @pytest.mark.slow
 @pytest.mark.usefixtures("one_thread")
-def test_two_process_gloo_matches_single_process(
-    digit_samples_dir: Path, tmp_path: Path, free_port: int
-) -> None:
+def test_two_process_gloo_matches_single_process(tmp_path: Path, free_port: int) -> None:
     ddp_out = tmp_path / "ddp"
     mp.start_processes(
         _worker,
-        args=(2, free_port, str(digit_samples_dir), str(ddp_out)),
+        args=(2, free_port, str(ddp_out)),
         nprocs=2,
         join=True,
         start_method="spawn",
     )
-    single, losses = _fit(str(digit_samples_dir), str(tmp_path / "single"), grad_accum=2)
+    single, losses = _fit(str(tmp_path / "single"), grad_accum=2)
 
     ddp_losses = json.loads((ddp_out / "losses.json").read_text())
     assert ddp_losses == pytest.approx(losses, rel=1e-5, abs=1e-6)

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import given
 from hypothesis import strategies as st
+from torch.utils.data import default_collate
 
 import tactile_zoo as tz
+from tactile_zoo.analysis import linear_probe
 from tactile_zoo.data import Episode
 from tactile_zoo.training import RunConfig, fit
 from tactile_zoo.training.checkpoint import seed_everything
@@ -23,7 +26,14 @@ from tactile_zoo.training.dino import (
 from tactile_zoo.training.encoder_task import EncoderPretrainConfig
 
 from ..conftest import GOLDENS_DIR
-from .conftest import NUM_BG, TINY_DINO_HEAD, TINY_SPARSH, fixed_batch_loss, params_equal
+from .conftest import (
+    NUM_BG,
+    TINY_DINO_HEAD,
+    TINY_SPARSH,
+    build_episodes,
+    fixed_batch_loss,
+    params_equal,
+)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -126,3 +136,42 @@ def test_teacher_ema_and_centre_updates() -> None:
         obj.center, (1 - cfg.center_momentum) * t_out.mean(0, keepdim=True), atol=1e-6
     )
     assert cfg.teacher_temperature(2) == 0.5 * (cfg.teacher_temp_start + cfg.teacher_temp)
+
+
+def test_shipped_settings_learn_a_contact_probe(tmp_path: Path) -> None:
+    # DINOObjectiveConfig's defaults (EMA teacher 0.998, centre momentum 0.9, teacher
+    # temperature 0.04 warming up over 1000 steps, student 0.1, 2 global + 8 local crops, lr
+    # 1e-4), only the head narrowed for the CPU. After 30 steps from the released-layout
+    # weights, a linear probe on the frozen register embedding tells contact from no contact
+    # better than on the starting weights (held-out R^2 averaged over 8 splits: about 0.933 ->
+    # 0.946-0.955 over training seeds 0-3).
+    episodes = build_episodes(n=4)
+    config = EncoderPretrainConfig(
+        encoder_kwargs=TINY, init=str(GOLDEN_WEIGHTS), num_background_frames=NUM_BG,
+        objective={"out_dim": 1024, "hidden_dim": 256, "bottleneck_dim": 64},
+    )  # fmt: skip
+    shipped = DINOObjectiveConfig(out_dim=1024, hidden_dim=256, bottleneck_dim=64)
+    task = DINOTask(config, episodes=episodes)
+    fit(task, RunConfig(output_dir=str(tmp_path / "out"), steps=30, batch_size=4, amp="off",
+                        device="cpu", checkpoint_every=0))  # fmt: skip
+    assert task.objective.config == shipped
+    seed_everything(0)
+    start = DINOTask(config).build_objective()
+    # The teacher followed the student and the centre moved: both mechanisms were on.
+    assert not params_equal(task.objective.teacher_encoder, start.teacher_encoder)
+    assert not params_equal(task.objective.teacher_encoder, task.objective.encoder)
+    assert task.objective.center.abs().sum() > 0
+
+    data = task.dataset()
+    items = [(e, t) for e in range(len(episodes)) for t in range(int(data.episode_lengths[e]))]
+    x = task.stack_sensors(default_collate([data[i] for i in items]))
+    contact = np.repeat([float(episodes[e].gripper_closed[t]) for e, t in items], 2)
+
+    def probe(encoder: torch.nn.Module) -> float:
+        encoder.eval()
+        with torch.no_grad():
+            features = register_embedding(encoder, x).numpy()
+        return float(np.mean([linear_probe(features, contact, seed=s) for s in range(8)]))
+
+    before, after = probe(start.encoder), probe(task.objective.encoder)
+    assert after > before + 0.005, (before, after)

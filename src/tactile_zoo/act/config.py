@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+from ..data.actions import check_action_mode
 from ..validation import check_positive_int
 
 _ACTIVATIONS = ("relu", "gelu")
@@ -50,6 +51,14 @@ class ACTConfig:
             (``observation.images.*``, ``observation.tactile.*``). ``None`` records them from
             the first batch the policy sees; they are saved with the policy so a deployed
             policy refuses images of another size.
+        action_mode: What the policy regresses: ``"absolute"`` targets, or ``"delta"``, the chunk
+            relative to the current state on the first ``delta_dims`` entries (the paper's delta
+            joint positions; :mod:`tactile_zoo.data.actions`). Training data must be served in
+            the same mode (``EpisodeDataset(action_mode=...)``; task ``act`` does so);
+            ``predict_action_chunk`` and ``select_action`` always return absolute targets.
+        delta_dims: Leading action entries that are joint targets in the units of the leading
+            state entries (``"delta"`` mode); ``None`` = every action entry but the last (the
+            gripper command stays absolute).
     """
 
     chunk_size: int = 120
@@ -73,6 +82,8 @@ class ACTConfig:
     weight_decay: float = 1e-4
     grad_clip_norm: float = 10.0
     input_shapes: dict[str, tuple[int, int, int]] | None = field(default=None)
+    action_mode: str = "absolute"
+    delta_dims: int | None = None
 
     def __post_init__(self) -> None:
         for name in (
@@ -116,6 +127,9 @@ class ACTConfig:
                 f"must be 1 (got {self.n_action_steps}); set temporal_ensemble_coeff=None to "
                 "execute chunks from an action queue"
             )
+        check_action_mode(self.action_mode, "ACTConfig.action_mode")
+        if self.delta_dims is not None:
+            check_positive_int(self.delta_dims, "ACTConfig.delta_dims")
         if self.std_floor <= 0:
             raise ValueError(f"ACTConfig.std_floor must be positive, got {self.std_floor}")
         for name in ("kl_weight", "lr", "backbone_lr", "weight_decay", "grad_clip_norm"):

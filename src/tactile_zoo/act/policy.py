@@ -11,9 +11,9 @@ Data flow of one forward (``B`` batch, ``N`` observation tokens, ``D = dim_model
     transformer decoder: zeros (B, k, D) with learned query positions, cross-attending to the
         encoder output --> final LayerNorm --> Linear(D, A) --> normalised actions (B, k, A)
 
-The transformer layers are in :mod:`.layers`, the deployment copy in :mod:`.deploy`. State and
-actions are normalised per dimension with dataset statistics stored as buffers, so a saved policy
-folder is deployable as is.
+The transformer layers are in :mod:`.layers`, the deployment copy in :mod:`.deploy`, raw
+observations in :mod:`.preprocess`. State and actions are normalised per dimension with dataset
+statistics stored as buffers, so a saved policy folder is deployable as is.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ import torch
 from torch import nn
 
 from ..constants import ACTION_KEY, ACTION_PAD_KEY, CAMERA_PREFIX, STATE_KEY, TACTILE_PREFIX
+from ..data.actions import resolve_delta_dims, to_absolute
 from ..hub import PretrainedMixin, to_jsonable
 from ..observation import ObservationEncoder
 from ..pos_embed import sine_1d
@@ -47,6 +48,8 @@ from .deploy import prepare_for_inference
 from .ensemble import TemporalEnsembler
 from .layers import MultiHeadAttention as MultiHeadAttention  # re-exported, its former home
 from .layers import TransformerDecoder, TransformerEncoder
+from .normalization import checked_stats
+from .preprocess import ObservationPreprocessor, PreprocessorConfig, is_raw_observation
 
 logger = logging.getLogger(__name__)
 
@@ -60,8 +63,10 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         config: Architecture and inference settings (copied; the policy owns its copy).
         obs_encoder: Built with :func:`tactile_zoo.build`; its ``dim`` must equal
             ``config.dim_model``.
-        action_dim: ``A``, size of one action (e.g. 8: 7 joint deltas + gripper).
+        action_dim: ``A``, size of one action (e.g. 8: 7 joint targets + gripper).
         state_dim: ``S``, size of ``observation.state``.
+        preprocessor: Settings of :attr:`preprocessor`, the raw-observation path (tactile colour
+            order, blank frames per background); saved with the policy.
 
     Batch keys (LeRobot names): the observation encoder's inputs
     (``observation.images.<camera>`` ``(B, 3, H, W)`` in [0, 1], ``observation.tactile.<sensor>``
@@ -70,13 +75,20 @@ class ACTPolicy(PretrainedMixin, nn.Module):
     ``action_is_pad`` ``(B, k)`` bool. A default-collated batch of
     :class:`tactile_zoo.data.EpisodeDataset` items works as is. State and actions are given in
     dataset units; the policy normalises them with the statistics from :meth:`set_normalization`.
+    ``action`` is in ``config.action_mode``; inference returns absolute targets.
 
     Call ``policy.eval()`` before a rollout and :meth:`reset` at every episode start;
     :meth:`select_action` never switches modes itself.
     """
 
     def __init__(
-        self, config: ACTConfig, obs_encoder: ObservationEncoder, action_dim: int, state_dim: int
+        self,
+        config: ACTConfig,
+        obs_encoder: ObservationEncoder,
+        action_dim: int,
+        state_dim: int,
+        *,
+        preprocessor: PreprocessorConfig | None = None,
     ) -> None:
         super().__init__()
         if not isinstance(config, ACTConfig):
@@ -96,7 +108,15 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         self.config = dataclasses.replace(config)
         self.action_dim = action_dim
         self.state_dim = state_dim
+        #: Leading action entries predicted relative to the state (0: absolute actions).
+        self.delta_dims = (
+            resolve_delta_dims(config.delta_dims, action_dim, state_dim)
+            if config.action_mode == "delta"
+            else 0
+        )
         self.obs_encoder = obs_encoder
+        #: Raw observation -> model-ready batch of one, exactly as the training dataset serves it.
+        self.preprocessor = ObservationPreprocessor(obs_encoder, self.config, preprocessor)
         d, k = config.dim_model, config.chunk_size
 
         if config.use_vae:
@@ -151,37 +171,17 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         Raises:
             KeyError: a key is missing. ValueError: wrong shape or non-finite values.
         """
-        targets = (
-            (STATE_KEY, self.state_dim, self.state_mean, self.state_std),
-            (ACTION_KEY, self.action_dim, self.action_mean, self.action_std),
+        checked = checked_stats(
+            stats, {STATE_KEY: self.state_dim, ACTION_KEY: self.action_dim}, self.config.std_floor
         )
-        staged = []
-        for key, dim, mean_buf, std_buf in targets:
-            if key not in stats:
-                raise KeyError(
-                    f"normalisation stats need {STATE_KEY!r} and {ACTION_KEY!r} entries with "
-                    f"'mean' and 'std'; {key!r} is missing (got {sorted(stats)})"
-                )
-            entry = stats[key]
-            for stat in ("mean", "std"):
-                if stat not in entry:
-                    raise KeyError(f"normalisation stats[{key!r}] is missing {stat!r}")
-                value = torch.as_tensor(entry[stat], dtype=torch.float32).flatten()
-                if value.shape != (dim,):
-                    raise ValueError(
-                        f"normalisation stats[{key!r}][{stat!r}]: expected shape ({dim},), got "
-                        f"{tuple(torch.as_tensor(entry[stat]).shape)}"
-                    )
-                check_finite(value, f"normalisation stats[{key!r}][{stat!r}]")
-                if stat == "mean":
-                    staged.append((mean_buf, value))
-                elif bool((value < 0).any()):
-                    raise ValueError(f"normalisation stats[{key!r}]['std'] has negative entries")
-                else:
-                    staged.append((std_buf, value.clamp_min(self.config.std_floor)))
         with torch.no_grad():
-            for buf, value in staged:
-                buf.copy_(value)
+            for (mean, std), (mean_buf, std_buf) in zip(
+                checked.values(),
+                ((self.state_mean, self.state_std), (self.action_mean, self.action_std)),
+                strict=True,
+            ):
+                mean_buf.copy_(mean)
+                std_buf.copy_(std)
             self.normalization_set.fill_(True)
 
     def _check_batch(self, batch: object, *, training: bool) -> torch.Tensor:
@@ -381,7 +381,8 @@ class ACTPolicy(PretrainedMixin, nn.Module):
 
     @torch.inference_mode()
     def predict_action_chunk(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """``(B, chunk_size, A)`` actions in dataset units for the current observation (z = 0)."""
+        """``(B, chunk_size, A)`` absolute targets in dataset units for a model-ready batch
+        (z = 0); in ``"delta"`` mode the predicted chunk plus the batch's state."""
         state = self._check_batch(batch, training=False)
         if self.training:
             self._warn_once(
@@ -390,16 +391,21 @@ class ACTPolicy(PretrainedMixin, nn.Module):
                 "policy.eval() before rollouts",
             )
         pred, _, _, _ = self._run(batch, state)
-        return pred.to(self.action_std.dtype) * self.action_std + self.action_mean
+        chunk = pred.to(self.action_std.dtype) * self.action_std + self.action_mean
+        return to_absolute(chunk, state, self.delta_dims) if self.delta_dims else chunk
 
     @torch.inference_mode()
-    def select_action(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """``(B, A)`` action for this control step, in dataset units.
+    def select_action(self, batch: Mapping[str, Any]) -> torch.Tensor:
+        """``(B, A)`` absolute action for this control step, in dataset units.
 
-        With ``temporal_ensemble_coeff`` set, a chunk is predicted at every step and folded
-        into the :class:`TemporalEnsembler`; otherwise a chunk is predicted every
-        ``n_action_steps`` steps and its first ``n_action_steps`` actions are returned in turn.
+        ``batch`` is model-ready or one raw observation (uint8 ``(H, W, 3)`` camera frames tell
+        it apart), which :attr:`preprocessor` maps at every step (its tactile streams must see
+        every frame) and gives ``(1, A)``. With ``temporal_ensemble_coeff`` set, a chunk is
+        predicted at every step and folded into the :class:`TemporalEnsembler`; otherwise a
+        chunk every ``n_action_steps`` steps, its first ``n_action_steps`` actions in turn.
         """
+        if is_raw_observation(batch, CAMERA_PREFIX + self.obs_encoder.cameras[0]):
+            batch = self.preprocessor(batch, device=self.state_mean.device)
         if self.ensembler is not None:
             return self.ensembler.update(self.predict_action_chunk(batch))
         if self._queue is None or self._queue_index >= self._queue.shape[1]:
@@ -410,7 +416,9 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         return action
 
     def reset(self) -> None:
-        """Start a new episode: clear the ensembler / action queue."""
+        """Start a new episode: clear the ensembler / action queue and the preprocessor's
+        tactile streams (add the new episode's blank frames to it next)."""
+        self.preprocessor.reset()
         if self.ensembler is not None:
             self.ensembler.reset()
         self._queue = None
@@ -511,8 +519,8 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         return {name: float(per_token[sl].sum()) for name, sl in groups.items()}
 
     def build_config(self) -> dict[str, Any]:
-        """What ``config.json`` stores: kind ``act_policy``, the ACTConfig, the dims and the
-        observation encoder's build config."""
+        """What ``config.json`` stores: kind ``act_policy``, the ACTConfig, the dims, the
+        observation encoder's build config and the preprocessor's settings."""
         return {
             "kind": KIND,
             "name": "act",
@@ -521,6 +529,7 @@ class ACTPolicy(PretrainedMixin, nn.Module):
                 "action_dim": self.action_dim,
                 "state_dim": self.state_dim,
                 "obs_encoder": get_build_config(self.obs_encoder),
+                "preprocessor": self.preprocessor.config.to_dict(),
             },
         }
 
@@ -530,6 +539,32 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         self._refuse_if_inference_only("save_pretrained")
         self._tz_build_config = self.build_config()
         return super().save_pretrained(directory)
+
+    @classmethod
+    def from_lerobot(
+        cls,
+        path_or_repo_id: str | Path,
+        *,
+        revision: str | None = None,
+        cache_dir: str | None = None,
+    ) -> ACTPolicy:
+        """A vision-only policy from a LeRobot 0.4.4 ACT folder or hub repository (weights and
+        processor statistics; same raw observation -> same action chunk). Mapping and refusals:
+        :mod:`tactile_zoo.act.lerobot`."""
+        from .lerobot import read_lerobot_act
+
+        checkpoint = read_lerobot_act(path_or_repo_id, revision=revision, cache_dir=cache_dir)
+        policy = cls(checkpoint.config, checkpoint.build_obs_encoder(), **checkpoint.dims)
+        checkpoint.load_into(policy)
+        return policy
+
+    def to_lerobot(self, directory: str | Path) -> Path:
+        """Write this vision-only policy as a LeRobot 0.4.4 ACT folder (``config.json``,
+        ``model.safetensors``, processors with the statistics); see :mod:`tactile_zoo.act.lerobot`."""
+        from .lerobot import write_lerobot_act
+
+        self._refuse_if_inference_only("to_lerobot")
+        return write_lerobot_act(self, directory)
 
 
 def _from_config(name: str, kwargs: dict[str, Any]) -> ACTPolicy:
@@ -554,6 +589,8 @@ def _from_config(name: str, kwargs: dict[str, Any]) -> ACTPolicy:
         obs_encoder,
         action_dim=int(kwargs["action_dim"]),
         state_dim=int(kwargs["state_dim"]),
+        # Folders saved before the preprocessor existed get its defaults.
+        preprocessor=PreprocessorConfig(**dict(kwargs.get("preprocessor") or {})),
     )
 
 

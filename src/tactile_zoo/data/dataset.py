@@ -7,7 +7,8 @@ tactile-encoder pretraining all read it. Tactile frames go through the encoder's
 (``tactile_transform``, e.g. ``functools.partial(tactile_zoo.transforms.for_encoder, encoder)``):
 the background is the mean of the episode's first ``num_background_frames`` (blank) frames,
 estimated once per episode and sensor; encoders that stack frames (Sparsh) get
-``[t, max(t - frame_stride, 0)]``.
+``[t, max(t - frame_stride, 0)]``. Actions are the recorded targets (``action_mode="absolute"``)
+or the chunk relative to the state at ``t`` (``"delta"``, see :mod:`.actions`).
 
 On the robot, the same pipeline object runs live::
 
@@ -48,7 +49,10 @@ from ..constants import (
     STATE_KEY,
     TACTILE_PREFIX,
 )
+from ..validation import background_contact_message
+from .actions import check_action_mode, chunk_moments, resolve_delta_dims, to_delta
 from .episode import Episode
+from .episode_reader import episode_read_errors
 from .hdf5 import EpisodeInfo, list_episodes, read_episode_info
 
 logger = logging.getLogger(__name__)
@@ -102,8 +106,10 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
       (only with a ``tactile_transform``);
     - ``observation.state``: ``(state_dim,)`` float32;
     - ``observation.gripper_closed``: ``()`` bool;
-    - ``action``: ``(chunk_size, action_dim)`` float32; steps past the episode end repeat the
-      last action (as LeRobot's clamped indices do) and are flagged in
+    - ``action``: ``(chunk_size, action_dim)`` float32, the targets of steps ``t .. t + k - 1``
+      (with ``action_mode="delta"`` the first ``delta_dims`` entries minus ``qpos[t]``); steps
+      past the episode end repeat the last action (as LeRobot's clamped indices do) and are
+      flagged in
     - ``action_is_pad``: ``(chunk_size,)`` bool;
     - ``episode_index``, ``frame_index``: ``()`` int64.
 
@@ -120,6 +126,10 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
             encoder, num_background_frames=50)``); ``None`` serves no tactile keys.
         cameras: Cameras to serve (default: all of the first episode's; ``()`` for none).
         tactile_sensors: Tactile sensors to serve (default: all of the first episode's).
+        action_mode: ``"absolute"`` (the recorded targets) or ``"delta"`` (the chunk relative to
+            the state at ``t`` on the first ``delta_dims`` entries; :mod:`tactile_zoo.data.actions`).
+        delta_dims: Leading action entries made relative in ``"delta"`` mode; ``None`` = all but
+            the last (the gripper command).
     """
 
     def __init__(
@@ -130,9 +140,12 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
         tactile_transform: TactileTransform | Callable[[str], Any] | None = None,
         cameras: Sequence[str] | None = None,
         tactile_sensors: Sequence[str] | None = None,
+        action_mode: str = "absolute",
+        delta_dims: int | None = None,
     ) -> None:
         if not isinstance(chunk_size, int) or isinstance(chunk_size, bool) or chunk_size <= 0:
             raise ValueError(f"chunk_size must be a positive int, got {chunk_size!r}")
+        self.action_mode = check_action_mode(action_mode)
         self._items = _resolve(episodes)
         self.infos: list[EpisodeInfo] = [
             _memory_info(i, it) if isinstance(it, Episode) else read_episode_info(it)
@@ -179,6 +192,12 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
         )
         self.state_dim = first.state_dim
         self.action_dim = first.action_dim
+        #: Leading action entries served relative to the state (0 in ``"absolute"`` mode).
+        self.delta_dims = (
+            resolve_delta_dims(delta_dims, self.action_dim, self.state_dim)
+            if self.action_mode == "delta"
+            else 0
+        )
         self.fps = first.fps
         self.tasks = [info.task for info in self.infos]
         self._qpos: list[np.ndarray] = []
@@ -258,18 +277,35 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
         return [g.copy() for g in self._gripper]
 
     def stats(self) -> Stats:
-        """Per-dimension mean and (population) std of state and action over all steps.
+        """Per-dimension mean and (population) std of state and action, as served.
+
+        State: over all steps. Action in ``"absolute"`` mode: over all steps (each recorded
+        target once); in ``"delta"`` mode: over every valid (non-padded) entry of every item's
+        chunk, since a target's delta depends on the step it is taken from.
 
         Returns ``{"observation.state": {"mean": (S,), "std": (S,)}, "action": {"mean": (A,),
         "std": (A,)}}`` as float32 tensors, the format ``ACTPolicy.set_normalization`` takes.
         """
-        out: Stats = {}
-        for key, arrays in ((STATE_KEY, self._qpos), (ACTION_KEY, self._action)):
-            data = np.concatenate(arrays).astype(np.float64)
-            out[key] = {
-                "mean": torch.from_numpy(data.mean(0).astype(np.float32)),
-                "std": torch.from_numpy(data.std(0).astype(np.float32)),
+
+        def entry(mean: np.ndarray, var: np.ndarray) -> dict[str, torch.Tensor]:
+            std = np.sqrt(np.maximum(var, 0.0))  # a float64 round-off below 0 is a zero spread
+            return {
+                "mean": torch.from_numpy(mean.astype(np.float32)),
+                "std": torch.from_numpy(std.astype(np.float32)),
             }
+
+        qpos = np.concatenate(self._qpos).astype(np.float64)
+        out: Stats = {STATE_KEY: entry(qpos.mean(0), qpos.var(0))}
+        if self.action_mode == "absolute":
+            action = np.concatenate(self._action).astype(np.float64)
+            out[ACTION_KEY] = entry(action.mean(0), action.var(0))
+            return out
+        total, squares, count = np.zeros(self.action_dim), np.zeros(self.action_dim), 0
+        for a, q in zip(self._action, self._qpos, strict=True):
+            s1, s2, n = chunk_moments(a, q, self.chunk_size, self.delta_dims)
+            total, squares, count = total + s1, squares + s2, count + n
+        mean = total / count
+        out[ACTION_KEY] = entry(mean, squares / count - mean * mean)
         return out
 
     # ------------------------------------------------------------------ lazy file access
@@ -318,14 +354,12 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
         bg = self._backgrounds.get(key)
         if bg is None:
             n = min(self.num_background_frames, int(self.episode_lengths[episode_index]))
-            if self._gripper[episode_index][:n].any():
-                logger.warning(
-                    "%s: the gripper is closed within the first %d frames used as the tactile "
-                    "background; record blank frames at the episode start",
-                    self.paths[episode_index],
-                    n,
-                )
-            frames = self._streams(episode_index, "tactile")[sensor][:n]
+            where = f"{self.paths[episode_index]} sensor {sensor!r}"
+            message = background_contact_message(self._gripper[episode_index], n, where)
+            if message is not None:  # once per episode and sensor: the background is cached
+                logger.warning(message)
+            with episode_read_errors(self.paths[episode_index], f"{H5_TACTILE_GROUP}/{sensor}"):
+                frames = self._streams(episode_index, "tactile")[sensor][:n]
             bg = torch.as_tensor(self.pipeline.estimate_background(frames))
             self._backgrounds[key] = bg
         return bg
@@ -347,14 +381,18 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
         action = np.empty((k, self.action_dim), dtype=np.float32)
         action[: stop - t] = self._action[ep][t:stop]
         action[stop - t :] = self._action[ep][length - 1]
+        if self.delta_dims:
+            action = to_delta(action, self._qpos[ep][t], self.delta_dims)
         is_pad = np.zeros(k, dtype=bool)
         is_pad[stop - t :] = True
         item: dict[str, torch.Tensor] = {}
-        for cam in self.cameras:
-            frame = torch.from_numpy(np.ascontiguousarray(self._streams(ep, "images")[cam][t]))
-            item[CAMERA_PREFIX + cam] = frame.permute(2, 0, 1).float().div_(255.0)
+        # A corrupt chunk met mid-training names the file and the stream.
+        with episode_read_errors(self.paths[ep], f"frame {t} of {H5_IMAGES_GROUP}"):
+            for cam in self.cameras:
+                frame = np.ascontiguousarray(self._streams(ep, "images")[cam][t])
+                item[CAMERA_PREFIX + cam] = torch.from_numpy(frame).permute(2, 0, 1).float() / 255
         if self.pipeline is not None:
-            with torch.no_grad():
+            with torch.no_grad(), episode_read_errors(self.paths[ep], H5_TACTILE_GROUP):
                 streams = self._streams(ep, "tactile")
                 for s in self.tactile_sensors:
                     x = self.pipeline.process_at(streams[s], [t], background=self.background(ep, s))

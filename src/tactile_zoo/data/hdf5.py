@@ -22,7 +22,10 @@ a recorder writing four frames per 33 ms control step; ``"lzf"`` writes faster s
 little on sensor-noisy frames). ``docs/data.md`` lists measured bytes per frame.
 
 A file is written under ``<name>.partial`` and renamed when complete, so a file with the
-``.hdf5`` suffix is always a finished episode.
+``.hdf5`` suffix is always a finished episode. A file that is truncated, corrupt or not in this
+layout raises :class:`EpisodeFileError` naming the file (and the dataset inside it) when its
+metadata is read, i.e. when a dataset is built on it; ``tactile-zoo check-data DIR``
+(:mod:`tactile_zoo.data.check`) reads every frame of a folder before a training run.
 """
 
 from __future__ import annotations
@@ -31,7 +34,6 @@ import json
 import logging
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -50,6 +52,16 @@ from ..constants import (
 )
 from ..protocols import ColorOrder
 from .episode import Episode
+
+# Reading lives in its own module; its names are importable from here as before.
+from .episode_reader import (
+    EpisodeFileError,
+    EpisodeInfo,
+    episode_read_errors,
+    open_episode,
+    read_episode,
+    read_episode_info,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -206,130 +218,7 @@ def write_episode(
     return path
 
 
-# --------------------------------------------------------------------------- reading
-
-
-@dataclass(frozen=True)
-class EpisodeInfo:
-    """What an episode file holds, read from its metadata without touching the frames.
-
-    Attributes:
-        path: The file.
-        num_frames: ``T``.
-        fps: Control rate in Hz.
-        task: Task name.
-        cameras: Camera name -> frame shape ``(H, W, 3)``, in stream order.
-        tactile: Tactile sensor name -> frame shape ``(H, W, 3)``, in stream order.
-        state_dim: Width of ``/observations/qpos``.
-        action_dim: Width of ``/action``.
-        sensor_serials: Sensor name -> serial.
-        tactile_color_order: Channel order of the tactile frames.
-        format_version: The file's format version.
-    """
-
-    path: Path
-    num_frames: int
-    fps: float
-    task: str
-    cameras: dict[str, tuple[int, int, int]]
-    tactile: dict[str, tuple[int, int, int]]
-    state_dim: int
-    action_dim: int
-    sensor_serials: dict[str, str] = field(default_factory=dict)
-    tactile_color_order: ColorOrder = "BGR"
-    format_version: int = EPISODE_FORMAT_VERSION
-
-
-def _require(f: h5py.File, key: str, path: Path) -> Any:
-    if key not in f:
-        raise ValueError(
-            f"{path} is not a tactile_zoo episode: missing {key!r} (expected /{H5_IMAGES_GROUP}, "
-            f"/{H5_TACTILE_GROUP}, /{H5_QPOS_KEY}, /{H5_GRIPPER_KEY}, /{H5_ACTION_KEY})"
-        )
-    return f[key]
-
-
-def _ordered(group: h5py.Group, attr: str | None) -> list[str]:
-    # The JSON list in the root attributes fixes the stream order; group iteration is only a
-    # fallback for files written by other tools.
-    names = list(group)
-    if attr is None:
-        return names
-    order = [n for n in json.loads(attr) if n in group]
-    return order + [n for n in names if n not in order]
-
-
-def _info(f: h5py.File, path: Path) -> EpisodeInfo:
-    version = int(f.attrs.get("format_version", 0))
-    if not 1 <= version <= EPISODE_FORMAT_VERSION:
-        raise ValueError(
-            f"{path}: unsupported episode format_version {version} (this tactile_zoo reads "
-            f"1..{EPISODE_FORMAT_VERSION}); upgrade tactile_zoo to read newer files"
-        )
-    images = _require(f, H5_IMAGES_GROUP, path)
-    tactile = _require(f, H5_TACTILE_GROUP, path)
-    qpos = _require(f, H5_QPOS_KEY, path)
-    action = _require(f, H5_ACTION_KEY, path)
-    gripper = _require(f, H5_GRIPPER_KEY, path)
-    t = int(qpos.shape[0])
-    cameras = {n: tuple(images[n].shape[1:]) for n in _ordered(images, f.attrs.get("cameras"))}
-    sensors = {
-        n: tuple(tactile[n].shape[1:]) for n in _ordered(tactile, f.attrs.get("tactile_sensors"))
-    }
-    for kind, group, streams in (("images", images, cameras), ("tactile", tactile, sensors)):
-        for name in streams:
-            if group[name].shape[0] != t:
-                raise ValueError(
-                    f"{path}: /observations/{kind}/{name} has {group[name].shape[0]} frames, "
-                    f"/{H5_QPOS_KEY} has {t}"
-                )
-    if action.shape[0] != t or gripper.shape != (t,):
-        raise ValueError(
-            f"{path}: expected /{H5_ACTION_KEY} ({t}, A) and /{H5_GRIPPER_KEY} ({t},), got "
-            f"{action.shape} and {gripper.shape}"
-        )
-    return EpisodeInfo(
-        path=path,
-        num_frames=t,
-        fps=float(f.attrs["fps"]),
-        task=str(f.attrs.get("task", "")),
-        cameras=cameras,  # type: ignore[arg-type]
-        tactile=sensors,  # type: ignore[arg-type]
-        state_dim=int(qpos.shape[1]),
-        action_dim=int(action.shape[1]),
-        sensor_serials=json.loads(f.attrs.get("sensor_serials", "{}")),
-        tactile_color_order=str(f.attrs.get("tactile_color_order", "BGR")),  # type: ignore[arg-type]
-        format_version=version,
-    )
-
-
-def read_episode_info(path: str | Path) -> EpisodeInfo:
-    """Read the metadata of an episode file (shapes, names, attributes), not its frames."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"episode file not found: {path}")
-    with h5py.File(path, "r") as f:
-        return _info(f, path)
-
-
-def read_episode(path: str | Path) -> Episode:
-    """Read a whole episode file into memory (use :class:`EpisodeDataset` for lazy access)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"episode file not found: {path}")
-    with h5py.File(path, "r") as f:
-        info = _info(f, path)
-        return Episode(
-            images={n: f[H5_IMAGES_GROUP][n][()] for n in info.cameras},
-            tactile={n: f[H5_TACTILE_GROUP][n][()] for n in info.tactile},
-            qpos=f[H5_QPOS_KEY][()].astype(np.float32, copy=False),
-            gripper_closed=f[H5_GRIPPER_KEY][()].astype(bool, copy=False),
-            action=f[H5_ACTION_KEY][()].astype(np.float32, copy=False),
-            fps=info.fps,
-            task=info.task,
-            sensor_serials=dict(info.sensor_serials),
-            tactile_color_order=info.tactile_color_order,
-        )
+# --------------------------------------------------------------------------- folders
 
 
 def list_episodes(root: str | Path) -> list[Path]:
@@ -532,3 +421,17 @@ class EpisodeWriter:
                 "discarding unfinished episode %s (%d steps)", self._partial, self._length
             )
             self._partial.unlink()
+
+
+__all__ = [
+    "EpisodeFileError",
+    "EpisodeInfo",
+    "EpisodeWriter",
+    "episode_path",
+    "episode_read_errors",
+    "list_episodes",
+    "open_episode",
+    "read_episode",
+    "read_episode_info",
+    "write_episode",
+]

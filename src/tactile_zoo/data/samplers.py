@@ -31,6 +31,8 @@ import numpy as np
 import torch
 from torch.utils.data import Sampler
 
+from .spacing import SpacedDraw
+
 logger = logging.getLogger(__name__)
 
 ItemT = TypeVar("ItemT")
@@ -310,41 +312,6 @@ class ClipBatch:
         return [(int(e), int(t)) for e, t in zip(self.episode, self.frame, strict=True)]
 
 
-def stratified_min_gap(
-    rng: np.random.Generator, num_positions: int, count: int, min_gap: int
-) -> np.ndarray:
-    """Draw ``count`` sorted positions in ``[0, num_positions)`` pairwise ``>= min_gap`` apart.
-
-    Write the positions as ``x_j = j * min_gap + y_j`` with ``0 <= y_0 <= ... <= y_{count-1} <=
-    slack``, ``slack = num_positions - (count - 1) * min_gap - 1``: any such ``y`` is a valid draw.
-    The ``y_j`` come from a jittered grid over ``[0, slack]`` (stratum ``j`` is the ``j``-th of
-    ``count`` equal slices, ``y_j`` uniform within it), which keeps them ordered. So the draw is
-    exact down to the shortest feasible range, spreads the positions over the whole range and never
-    rejects.
-
-    Returns:
-        ``(count,)`` int64, strictly increasing.
-
-    Raises:
-        ValueError: fewer than ``(count - 1) * min_gap + 1`` positions.
-    """
-    if count < 0 or min_gap < 1:
-        raise ValueError(f"count must be >= 0 and min_gap >= 1, got {count} and {min_gap}")
-    if count == 0:
-        return np.zeros(0, dtype=np.int64)
-    slack = num_positions - (count - 1) * min_gap - 1
-    if slack < 0:
-        raise ValueError(
-            f"cannot place {count} positions {min_gap} apart in {num_positions} positions: "
-            f"needs at least {(count - 1) * min_gap + 1}"
-        )
-    edges = (np.arange(count + 1, dtype=np.int64) * (slack + 1)) // count
-    low = edges[:-1]
-    high = np.maximum(edges[1:], low + 1)  # exclusive; an empty stratum pins y_j to its start
-    y = rng.integers(low, high)
-    return np.arange(count, dtype=np.int64) * min_gap + y
-
-
 def _split(total: int, parts: int) -> np.ndarray:
     """``total`` split into ``parts`` integers differing by at most one (larger ones first)."""
     return np.array([total // parts + (1 if i < total % parts else 0) for i in range(parts)])
@@ -506,19 +473,27 @@ class ClipRSampler(_ClipBatchSampler):
         return episodes, np.array(frames, dtype=np.int64), flags
 
 
+# Memory for the per-episode counts a ClipTSampler keeps (about 150 kB per 600-frame episode
+# at the paper's sizes); episodes beyond it rebuild theirs per draw (a few milliseconds).
+_KEEP_DRAW_BYTES = 256 * 2**20
+
+
 class ClipTSampler(_ClipBatchSampler):
     """CLIP-T batches: balanced over tasks, each task's samples from one trajectory, spread in time.
 
-    For every batch and task ``d`` one eligible episode is picked at random. Its ``c_d`` closed
-    samples are a stratified draw (:func:`stratified_min_gap`) over the episode's closed frames,
-    indexed in order, so consecutive picks are at least ``min_stride`` frames apart in time. Its
-    ``n_d - c_d`` uniform samples are a stratified draw over the frames at least ``min_stride``
-    away from every closed pick, again pairwise ``min_stride`` apart. The draw never rejects.
+    For every batch and task ``d`` one eligible episode is picked at random and its ``c_d``
+    closed and ``u_d = n_d - c_d`` uniform samples are drawn by :class:`~.spacing.SpacedDraw`,
+    all pairwise at least ``min_stride`` frames apart: the uniform samples first, uniform over
+    every spaced placement on the whole trajectory that leaves room for the closed ones, then
+    the closed samples, uniform over the spaced placements on closed frames that keep
+    ``min_stride`` from the uniform ones. So the uniform half is as uniform over time as the
+    stride allows; only where the closed picks need most of the grasp (a short grasp, a long
+    stride) does it land on closed frames less often than the trajectory's closed share
+    (``docs/fusion/clip_t.md`` gives the numbers for the paper's sizes). The draw is exact: no
+    rejection, no failure.
 
-    An episode can serve ``c`` closed and ``u`` uniform draws for sure when it has at least
-    ``(c - 1) * min_stride + 1`` closed frames and ``T >= c * (2 * min_stride - 1) + (u - 1) *
-    min_stride + 1`` frames (the closed picks block at most ``2 * min_stride - 1`` frames each). With
-    the paper's numbers (32 samples, 4 tasks, stride 30) that is 91 closed frames and 327 frames.
+    The length check at construction is exact too: an episode is used iff it has a placement.
+    :meth:`required_frames` gives the lower bounds quoted when one has none.
 
     Args:
         gripper_masks: One ``(T_i,)`` bool array per episode, ``True`` where the gripper is closed.
@@ -526,14 +501,14 @@ class ClipTSampler(_ClipBatchSampler):
         batch_size: Global batch size ``N`` over all ranks (paper: 32).
         min_stride: Minimum distance in frames between two samples of a task (paper: 30, 1 s).
         closed_fraction: Share of closed-gripper draws (paper: half).
-        skip_short_episodes: Leave out episodes too short for the request (logged) instead of
-            raising; a task without any long enough episode still raises.
+        skip_short_episodes: Leave out episodes that cannot serve the request (logged) instead
+            of raising; a task without any usable episode still raises.
         seed: As in :class:`ClipRSampler`.
 
     Raises:
         ValueError: at construction, before any training, when an episode (or with
-            ``skip_short_episodes`` a whole task) is too short, naming the episodes and what
-            they would need.
+            ``skip_short_episodes`` a whole task) has no placement, naming the episodes, their
+            lengths and closed frames and the lower bounds.
     """
 
     def __init__(
@@ -555,21 +530,28 @@ class ClipTSampler(_ClipBatchSampler):
         self.min_stride = min_stride
         short: list[str] = []
         eligible: list[np.ndarray] = []
+        # The counts of each episode's draw are kept up to a memory budget, rebuilt otherwise.
+        self._draws: dict[int, SpacedDraw] = {}
+        kept_bytes = 0
         for d, name in enumerate(self.task_names):
             c = int(self.closed_counts[d])
             u = int(self.task_counts[d]) - c
             need_closed, need_frames = self.required_frames(c, u, min_stride)
             keep = []
             for e in self.task_episodes[d]:
-                n_closed, n_frames = len(self.closed_frames[e]), len(self.gripper_masks[e])
-                if n_closed >= need_closed and n_frames >= need_frames:
+                draw = SpacedDraw(self.gripper_masks[e], c, u, min_stride)
+                if draw.feasible:
                     keep.append(e)
-                else:
-                    short.append(
-                        f"episode {e} (task {name!r}: {n_frames} frames, {n_closed} closed; needs "
-                        f">= {need_frames} frames and >= {need_closed} closed for {c} closed + "
-                        f"{u} uniform samples at min_stride {min_stride})"
-                    )
+                    if kept_bytes + draw.nbytes <= _KEEP_DRAW_BYTES:
+                        self._draws[int(e)] = draw
+                        kept_bytes += draw.nbytes
+                    continue
+                short.append(
+                    f"episode {e} (task {name!r}: {len(self.gripper_masks[e])} frames, "
+                    f"{len(self.closed_frames[e])} closed) has no placement of {c} closed + {u} "
+                    f"uniform samples at min_stride {min_stride} (needs >= {need_frames} frames "
+                    f"and closed frames spanning >= {need_closed})"
+                )
             eligible.append(np.array(keep, dtype=np.int64))
         empty = [str(self.task_names[d]) for d, eps in enumerate(eligible) if len(eps) == 0]
         if short and (not skip_short_episodes or empty):
@@ -586,27 +568,26 @@ class ClipTSampler(_ClipBatchSampler):
 
     @staticmethod
     def required_frames(closed: int, uniform: int, min_stride: int) -> tuple[int, int]:
-        """``(closed frames, total frames)`` an episode needs for ``closed + uniform`` draws."""
+        """Lower bounds ``(closed span, total frames)`` for ``closed + uniform`` draws.
+
+        The ``closed`` picks lie at least ``(closed - 1) * min_stride`` frames apart end to end,
+        so the closed frames must span ``(closed - 1) * min_stride + 1`` frames (a single grasp:
+        that many closed frames), and all ``closed + uniform`` picks need ``(closed + uniform -
+        1) * min_stride + 1`` frames. Meeting both is necessary, not always sufficient (where
+        the grasp sits matters); the sampler decides each episode exactly.
+        """
         need_closed = (closed - 1) * min_stride + 1 if closed else 0
-        if not uniform:
-            return need_closed, max(need_closed, 1)
-        return need_closed, closed * (2 * min_stride - 1) + (uniform - 1) * min_stride + 1
+        return need_closed, max(closed + uniform - 1, 0) * min_stride + 1
 
     def _draw_task(
         self, rng: np.random.Generator, task: int, count: int, closed: int
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         episode = int(rng.choice(self.eligible_episodes[task]))
-        closed_frames = self.closed_frames[episode]
-        picks = closed_frames[stratified_min_gap(rng, len(closed_frames), closed, self.min_stride)]
-        length = len(self.gripper_masks[episode])
-        blocked = np.zeros(length, dtype=bool)
-        for p in picks:
-            blocked[max(0, p - self.min_stride + 1) : p + self.min_stride] = True
-        free = np.flatnonzero(~blocked)
-        uniform = free[stratified_min_gap(rng, len(free), count - closed, self.min_stride)]
-        frames = np.concatenate((picks, uniform)).astype(np.int64)
-        flags = np.arange(count) < closed
-        return np.full(count, episode, dtype=np.int64), frames, flags
+        draw = self._draws.get(episode) or SpacedDraw(
+            self.gripper_masks[episode], closed, count - closed, self.min_stride
+        )
+        frames = np.concatenate(draw.draw(rng))
+        return np.full(count, episode, dtype=np.int64), frames, np.arange(count) < closed
 
 
 __all__ = [
@@ -619,5 +600,4 @@ __all__ = [
     "StepSampler",
     "closed_fraction_of",
     "shard",
-    "stratified_min_gap",
 ]

@@ -40,6 +40,9 @@ NUM_JOINTS = 7
 CLOSURE_RATE = 1.0 / 6.0
 # Fraction of the opening lost when fully closed on the object.
 SQUEEZE = 0.6
+# Depth range of digit_contact_frames: peak changes of about 90-150 levels, a little above the
+# 50-110 of real pressed-sphere frames, so the soft bump is as salient as a real contact.
+_DEPTH = (1.2, 2.0)
 
 
 def _digit_frame(hw: tuple[int, int] | None) -> np.ndarray:
@@ -47,6 +50,75 @@ def _digit_frame(hw: tuple[int, int] | None) -> np.ndarray:
     if hw is not None and tuple(hw) != frame.shape[:2]:
         frame = cv2.resize(frame, (hw[1], hw[0]), interpolation=cv2.INTER_AREA)
     return frame
+
+
+def contact_shading(
+    grid: tuple[np.ndarray, np.ndarray],
+    centre: tuple[float, float],
+    radii: tuple[float, float],
+    depth: float,
+) -> np.ndarray:
+    """``(H, W, 3)`` float32 BGR change a pressed elliptical indentation makes on a DIGIT frame.
+
+    The indentation is a Gaussian bump of ``radii = (ry, rx)`` pixels (1 sigma) at ``centre =
+    (y, x)`` on the pixel ``grid = (yy, xx)`` (``np.mgrid`` rows and columns); ``depth`` scales
+    it (the synthetic episodes use the contact force, 0-1). A GelSight-style sensor
+    lights the gel from the sides, so an indentation shows as opposite colour shifts on opposite
+    slopes plus an overall brightening.
+    """
+    yy, xx = grid
+    dy, dx = (yy - centre[0]) / radii[0], (xx - centre[1]) / radii[1]
+    g = np.exp(-0.5 * (dx * dx + dy * dy))
+    return depth * np.stack(
+        (60 * g - 45 * dx * g, 50 * g + 45 * dy * g, 40 * g + 45 * dx * g), axis=-1
+    )
+
+
+def digit_contact_frames(
+    count: int, *, seed: int = 0, hw: tuple[int, int] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` DIGIT-like contact frames on the bundled blank frame, and that blank frame.
+
+    Each frame is the bundled tacto background (:func:`tactile_zoo.assets.load_digit_frame`)
+    with one :func:`contact_shading` indentation at a seeded position (middle 60% of the gel),
+    size (1-sigma radii 6-16% of the shorter side, aspect up to 1.5) and depth (1.2-2), plus
+    +-2 levels of sensor noise, so they stand in for real sensor frames in tests and the demo
+    (the real ones in ``digit-depth`` carry no licence and cannot be bundled).
+
+    Compared by eye with the six real frames of a pressed sphere in vocdex/digit-depth: they
+    share the geometry (uint8 BGR, portrait 320x240 by default), the colours and static pattern
+    of a real background, one localised contact of similar size with a peak change of 90-150
+    levels (the real ones: 50-110), and no change away from the contact. They differ in the
+    contact itself: a real indenter leaves a sharp-rimmed disc with a saturated rainbow of
+    surface normals and a dark lower rim; here it is a soft Gaussian bump, a brightening with
+    opposite tints on opposite slopes, without shadow, gel texture, markers or shear; and the
+    background is always exactly the bundled frame (a real sensor drifts).
+
+    Args:
+        count: Number of contact frames.
+        seed: Seeds positions, sizes, depths and noise.
+        hw: Frame size ``(H, W)``; ``None`` keeps the native ``(320, 240)``.
+
+    Returns:
+        ``(frames (count, H, W, 3) uint8, background (H, W, 3) uint8)``, BGR.
+    """
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise ValueError(f"digit_contact_frames: count must be an int >= 1, got {count!r}")
+    rng = np.random.default_rng(seed)
+    background = _digit_frame(hw)
+    h, w = background.shape[:2]
+    grid = tuple(a.astype(np.float32) for a in np.mgrid[0:h, 0:w])
+    frames = []
+    for _ in range(count):
+        centre = (h * rng.uniform(0.2, 0.8), w * rng.uniform(0.2, 0.8))
+        radius = min(h, w) * rng.uniform(0.06, 0.16)
+        aspect = rng.uniform(1 / 1.5, 1.5)
+        shade = contact_shading(
+            grid, centre, (radius * aspect, radius / aspect), rng.uniform(*_DEPTH)
+        )
+        frame = background + shade + rng.integers(-2, 3, size=background.shape)
+        frames.append(np.clip(frame, 0, 255).astype(np.uint8))
+    return np.stack(frames), background
 
 
 @dataclass
@@ -101,21 +173,13 @@ class SyntheticScene:
 
     def tactile(self, force: float) -> dict[str, np.ndarray]:
         """Sensor name -> ``(H, W, 3)`` uint8 BGR frame for a contact ``force`` (0 = blank)."""
-        yy, xx = self._grid
         h, w = self.background.shape[:2]
         out = {}
-        for s, (cy, cx) in self._centres.items():
+        for s, centre in self._centres.items():
             frame = self.background.copy()
             if force > 0:
                 sigma = min(h, w) * (0.04 + 0.12 * force)
-                dy, dx = (yy - cy) / sigma, (xx - cx) / sigma
-                g = np.exp(-0.5 * (dx * dx + dy * dy))
-                # A GelSight-style sensor lights the gel from the sides, so an indentation shows
-                # as opposite colour shifts on opposite slopes plus an overall brightening.
-                shade = force * np.stack(
-                    (60 * g - 45 * dx * g, 50 * g + 45 * dy * g, 40 * g + 45 * dx * g), axis=-1
-                )
-                frame += shade
+                frame += contact_shading(self._grid, centre, (sigma, sigma), force)
             frame += self._rng.integers(-2, 3, size=frame.shape)
             out[s] = np.clip(frame, 0, 255).astype(np.uint8)
         return out

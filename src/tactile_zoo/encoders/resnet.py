@@ -20,7 +20,7 @@ from ..constants import IMAGENET_MEAN, IMAGENET_STD
 from ..hub import PretrainedMixin, StateDict, WeightSource
 from ..protocols import InputSpec
 from ..registry import register_encoder
-from ..validation import check_images
+from ..validation import check_image_size, check_images
 
 # Output stride of every torchvision-style ResNet: conv1 (2) * maxpool (2) * layers 2-4 (2 each).
 RESNET_STRIDE = 32
@@ -32,7 +32,7 @@ class ResNetConfig:
 
     Attributes:
         arch: timm architecture name (``resnet18``; ``resnet34`` etc. also build).
-        img_size: Input ``(H, W)`` the preprocessing resizes to, in pixels.
+        img_size: Input ``(H, W)`` the preprocessing resizes to, in pixels (an int: square).
         in_chans: Input channels.
         mean: Per-channel normalisation mean applied by the transform pipeline, or ``None``.
         std: Per-channel normalisation std, or ``None``.
@@ -52,7 +52,7 @@ class ResNetConfig:
     needs_background: bool = True
 
     def __post_init__(self) -> None:
-        self.img_size = (int(self.img_size[0]), int(self.img_size[1]))
+        self.img_size = check_image_size(self.img_size, "ResNetConfig.img_size")
         if self.mean is not None:
             self.mean = tuple(float(v) for v in self.mean)
         if self.std is not None:

@@ -4,7 +4,10 @@ The policy is ``tactile_zoo.build(encoder, fusion, ...)`` + ACT, normalised with
 episodes' statistics, optimised with AdamW over the policy's parameter groups (lr 1e-5,
 backbone 1e-5, weight decay 1e-4 by default) and clipped at its ``grad_clip_norm``; held-out
 episodes are validated every ``val_every`` steps. The export is the policy's
-``save_pretrained`` folder (``ACTPolicy.from_pretrained(run / "export")``).
+``save_pretrained`` folder (``ACTPolicy.from_pretrained(run / "export")``), which carries its
+preprocessing (the episodes' tactile colour order and ``num_background_frames``) and action mode.
+A tactile encoder frozen in the policy must hold loaded weights: setup refuses a random one
+unless ``allow_random_frozen`` is set.
 
 Data parallel: ACT's L1 is ``sum over valid entries / number of valid entries`` of the local
 batch, so plain DDP averaging would weight each rank's padded windows differently from one
@@ -26,12 +29,13 @@ import torch
 from torch.utils.data import DataLoader
 
 from ..act import ACTConfig, ACTPolicy
+from ..act.preprocess import PreprocessorConfig
 from ..constants import ACTION_PAD_KEY, WEIGHTS_NAME
 from ..data.dataset import EpisodeDataset
 from ..data.hdf5 import list_episodes, read_episode_info
 from ..data.samplers import EpochSampler
 from ..hub import load_state_dict_strict
-from ..observation import build
+from ..observation import DEFAULT_VISION_BACKBONE, build, refuse_random_frozen
 from ..transforms import for_encoder
 from .distributed import DistContext
 from .task import TrainingTask
@@ -49,13 +53,18 @@ class ACTTaskConfig:
         tactile_sensors: Tactile sensors to use (default: all in the episodes).
         encoder_kwargs: Architecture overrides of the tactile encoder.
         fusion_kwargs: Extra fusion arguments (e.g. ``checkpoint`` of a CLIP-pretrained fusion).
-        vision_pretrained: ImageNet initialisation of the camera ResNet-18 (the study: yes).
+        vision_backbone: timm CNN of the cameras (the study: ``resnet18``).
+        vision_pretrained: ImageNet initialisation of the camera CNN (the study: yes).
         tactile_pretrained: Load the tactile encoder's released weights.
         tactile_checkpoint: Or load the tactile encoder from this local checkpoint.
+        allow_random_frozen: Train even when the tactile encoder is frozen in the policy
+            (Sparsh, T3, UniT, SARL, or any CLIP fusion) but holds random weights (neither
+            ``tactile_pretrained`` nor ``tactile_checkpoint``); off, setup refuses it.
         cache_dir: Hugging Face cache for pretrained weights.
         policy: :class:`~tactile_zoo.act.ACTConfig` fields (``chunk_size``, ``lr``,
-            ``backbone_lr``, ``weight_decay``, ``grad_clip_norm``, ...); ``dim_model`` is also
-            the observation encoder's width.
+            ``backbone_lr``, ``weight_decay``, ``grad_clip_norm``, ``action_mode``, ...);
+            ``dim_model`` is also the observation encoder's width, ``action_mode`` /
+            ``delta_dims`` also the datasets'.
         val_episodes: Held-out episodes: a count (chosen with the run's seed) or explicit indices
             into the sorted episode list; 0 disables validation.
         val_samples: Windows of the held-out episodes used per validation (evenly spaced).
@@ -72,9 +81,11 @@ class ACTTaskConfig:
     tactile_sensors: list[str] | None = None
     encoder_kwargs: dict[str, Any] = field(default_factory=dict)
     fusion_kwargs: dict[str, Any] = field(default_factory=dict)
+    vision_backbone: str = DEFAULT_VISION_BACKBONE
     vision_pretrained: bool = True
     tactile_pretrained: bool = False
     tactile_checkpoint: str | None = None
+    allow_random_frozen: bool = False
     cache_dir: str | None = None
     policy: dict[str, Any] = field(default_factory=dict)
     val_episodes: int | list[int] = 1
@@ -124,7 +135,7 @@ def build_policy(
     config: ACTTaskConfig, train_paths: Sequence[Path], val_paths: Sequence[Path] = ()
 ) -> tuple[ACTPolicy, EpisodeDataset, EpisodeDataset | None]:
     """The policy of ``config`` and its training / validation datasets, whose tactile streams
-    get that policy's encoder pipeline."""
+    get that policy's encoder pipeline and whose actions its action mode."""
     if not train_paths:
         raise ValueError("build_policy needs at least one training episode")
     info = read_episode_info(train_paths[0])
@@ -139,6 +150,7 @@ def build_policy(
         cameras=cameras,
         tactile_sensors=sensors,
         dim=act.dim_model,
+        vision_backbone=config.vision_backbone,
         vision_pretrained=config.vision_pretrained,
         tactile_pretrained=config.tactile_pretrained,
         tactile_checkpoint=config.tactile_checkpoint,
@@ -151,6 +163,8 @@ def build_policy(
         "chunk_size": act.chunk_size,
         "cameras": cameras,
         "tactile_sensors": sensors if tactile is not None else None,
+        "action_mode": act.action_mode,
+        "delta_dims": act.delta_dims,
         "tactile_transform": None
         if tactile is None
         else functools.partial(
@@ -159,8 +173,16 @@ def build_policy(
     }
     train_ds = EpisodeDataset(list(train_paths), **common)
     val_ds = EpisodeDataset(list(val_paths), **common) if val_paths else None
+    preprocessor = PreprocessorConfig(
+        tactile_color_order=info.tactile_color_order,
+        num_background_frames=config.num_background_frames,
+    )
     policy = ACTPolicy(
-        act, obs_encoder, action_dim=train_ds.action_dim, state_dim=train_ds.state_dim
+        act,
+        obs_encoder,
+        action_dim=train_ds.action_dim,
+        state_dim=train_ds.state_dim,
+        preprocessor=preprocessor,
     )
     return policy, train_ds, val_ds
 
@@ -178,6 +200,14 @@ class ACTTask(TrainingTask):
             raise ValueError(f"no episode files (*.hdf5) in {self.config.dataset}")
         train_paths, val_paths = split_episodes(paths, self.config.val_episodes, seed)
         self.policy, self.train_ds, self.val_ds = build_policy(self.config, train_paths, val_paths)
+        obs = self.policy.obs_encoder
+        refuse_random_frozen(
+            self.name,
+            self.config.encoder,
+            obs.tactile_encoder,
+            frozen=obs.tactile_frozen,
+            allow=self.config.allow_random_frozen,
+        )
         self.policy.set_normalization(self.train_ds.stats())
         act = self.policy.config
         self.find_unused_parameters = (

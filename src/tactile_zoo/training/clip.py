@@ -46,7 +46,7 @@ from ..data.episode import Episode
 from ..data.samplers import ClipRSampler, ClipTSampler
 from ..fusion.clip import CLIPFusion
 from ..hub import load_state_dict_strict
-from ..observation import ObservationEncoder
+from ..observation import ObservationEncoder, create_camera_encoder, refuse_random_frozen
 from ..protocols import TactileEncoder
 from ..registry import create_encoder, create_fusion
 from ..transforms import for_encoder
@@ -409,9 +409,12 @@ class CLIPTaskConfig:
         encoder_kwargs: Architecture overrides of the tactile encoder.
         tactile_pretrained: Load the encoder's released weights.
         tactile_checkpoint: Or load the tactile encoder from this local checkpoint.
-        vision_pretrained: Initialise the camera ResNet-18 from ImageNet (hub or cache).
+        allow_random_frozen: Train even when the tactile encoder stays frozen
+            (``frozen_in_policy``) but holds random weights; off, setup refuses it.
+        vision_backbone: timm CNN of the (frozen) camera encoder (the study: ``resnet18``).
+        vision_pretrained: Initialise the camera CNN from ImageNet (hub or cache).
         vision_checkpoint: Or load it from this checkpoint (a ``save_pretrained`` folder of an
-            ObservationEncoder or ResNet encoder, or a timm/torchvision ResNet-18 file).
+            ObservationEncoder or ResNet encoder, or a timm/torchvision file of that backbone).
         cameras: Cameras to use (default: all of the first episode's).
         tactile_sensors: Tactile sensors to use (default: all of the first episode's).
         dim: Policy token width ``D`` of the projection (ACT's ``dim_model``).
@@ -430,6 +433,8 @@ class CLIPTaskConfig:
     encoder_kwargs: dict[str, Any] = field(default_factory=dict)
     tactile_pretrained: bool = False
     tactile_checkpoint: str | None = None
+    allow_random_frozen: bool = False
+    vision_backbone: str = "resnet18"
     vision_pretrained: bool = True
     vision_checkpoint: str | None = None
     cameras: list[str] | None = None
@@ -456,27 +461,25 @@ class CLIPTaskConfig:
 
 
 def _vision_encoder(config: CLIPTaskConfig) -> nn.Module:
-    from ..encoders.resnet import RESNET18_WEIGHTS, ResNetConfig, ResNetEncoder
-    from ..hub import resolve_weight_source
+    from ..encoders.resnet import ResNetEncoder
 
-    vision = ResNetEncoder(ResNetConfig())
-    if config.vision_checkpoint is not None:
-        path = Path(config.vision_checkpoint)
-        if path.is_dir() and (path / "config.json").is_file():
-            from ..registry import from_pretrained
+    if config.vision_checkpoint is None:
+        return create_camera_encoder(config.vision_backbone, pretrained=config.vision_pretrained)
+    path = Path(config.vision_checkpoint)
+    if path.is_dir() and (path / "config.json").is_file():
+        from ..registry import from_pretrained
 
-            saved = from_pretrained(path)
-            if isinstance(saved, ObservationEncoder):
-                return saved.camera_encoder
-            if isinstance(saved, ResNetEncoder):
-                return saved
-            raise TypeError(
-                f"vision_checkpoint {path} holds a {type(saved).__name__}; expected an "
-                "ObservationEncoder or a ResNet encoder"
-            )
-        vision.load_checkpoint(path)
-    elif config.vision_pretrained:
-        vision.load_checkpoint(resolve_weight_source(RESNET18_WEIGHTS))
+        saved = from_pretrained(path)
+        if isinstance(saved, ObservationEncoder):
+            return saved.camera_encoder
+        if isinstance(saved, ResNetEncoder):
+            return saved
+        raise TypeError(
+            f"vision_checkpoint {path} holds a {type(saved).__name__}; expected an "
+            "ObservationEncoder or a ResNet encoder"
+        )
+    vision = create_camera_encoder(config.vision_backbone)
+    vision.load_checkpoint(path)
     return vision
 
 
@@ -515,6 +518,9 @@ class CLIPTask(TrainingTask):
             cameras=c.cameras,
             tactile_sensors=c.tactile_sensors,
         )
+        # ContrastivePretrainer keeps a frozen_in_policy encoder frozen: only the projection learns.
+        frozen, allow = bool(tactile.frozen_in_policy), c.allow_random_frozen
+        refuse_random_frozen(self.name, c.encoder, tactile, frozen=frozen, allow=allow)
         # Built now so that too-short CLIP-T episodes fail before any training.
         self.sampler = self._make_sampler()
         self.pretrainer = ContrastivePretrainer(

@@ -13,17 +13,24 @@ task, the :class:`RunConfig` fields set the runtime and the task's config fields
 
 ``tactile-zoo train CONFIG --set steps=100 --set policy.chunk_size=60`` overrides dotted keys
 (values parsed as YAML scalars). Unknown keys raise an error that names the closest known one.
+
+Relative paths in a config file (the keys in :data:`PATH_FIELDS`: ``dataset``, ``data``,
+``output_dir``, ``tactile_checkpoint``, ...) are relative to the file's folder, so a config
+works from any working directory (:func:`resolve_config_paths`); ``--set`` values, typed on
+the command line, stay relative to the working directory.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import json
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar
+
+# Re-exported: the did-you-mean error lives in core so the registry can raise it too.
+from ..validation import unknown_field_error
 
 AmpMode = Literal["auto", "off", "bf16", "fp16"]
 ConfigT = TypeVar("ConfigT")
@@ -136,6 +143,49 @@ def read_mapping_file(path: str | Path, what: str = "training config") -> dict[s
     return dict(values)
 
 
+#: Config keys that hold local paths (dotted: inside a mapping), resolved by
+#: :func:`resolve_config_paths`; ``resume`` only when it is a path rather than true/false.
+PATH_FIELDS = (
+    "dataset",
+    "data",
+    "output_dir",
+    "tactile_checkpoint",
+    "vision_checkpoint",
+    "init",
+    "cache_dir",
+    "resume",
+    "fusion_kwargs.checkpoint",
+)
+
+
+def _against(value: Any, base: Path) -> Any:
+    if isinstance(value, list | tuple):
+        return [_against(v, base) for v in value]
+    if not isinstance(value, str) or not value:  # None, true/false (resume), numbers
+        return value
+    path = Path(value).expanduser()
+    return str(path if path.is_absolute() else base / path)
+
+
+def resolve_config_paths(values: Mapping[str, Any], config_file: str | Path) -> dict[str, Any]:
+    """``values`` read from ``config_file`` with its relative :data:`PATH_FIELDS` joined onto
+    the file's folder (``~`` expanded; absolute paths unchanged).
+
+    The folder is taken as written (``run.yaml`` -> ``.``, so ``data/x`` stays ``data/x``):
+    a config in the working directory reads exactly as before.
+    """
+    base = Path(config_file).parent
+    out = json.loads(json.dumps(values))  # a deep copy of plain data
+    for key in PATH_FIELDS:
+        *parents, leaf = key.split(".")
+        node = out
+        for part in parents:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict) and leaf in node:
+            node[leaf] = _against(node[leaf], base)
+    return out
+
+
 def apply_overrides(values: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
     """``values`` with each ``"dotted.key=value"`` of ``overrides`` set (value parsed as YAML)."""
     import yaml
@@ -154,16 +204,6 @@ def apply_overrides(values: Mapping[str, Any], overrides: Sequence[str]) -> dict
             node = child
         node[parts[-1]] = yaml.safe_load(text)
     return out
-
-
-def unknown_field_error(owner: str, unknown: Iterable[str], known: Iterable[str]) -> ValueError:
-    """``unknown field 'stepz' (did you mean 'steps'?)``, listing the known fields."""
-    known = sorted(known)
-    parts = []
-    for name in sorted(unknown):
-        close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
-        parts.append(f"{name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
-    return ValueError(f"{owner}: unknown field {', '.join(parts)}; known: {', '.join(known)}")
 
 
 def field_names(cls: type) -> list[str]:

@@ -20,7 +20,10 @@ Why the perceptual and adversarial terms are off by default: LPIPS needs ImageNe
 discriminator only starts after ``disc_start = 10000`` steps in UniT's own recipe, longer than an
 adaptation run on a few demonstrations; neither changes the encoder's pre-quantisation latent
 directly. A perceptual module (any ``(x, x_rec) -> (B, ...)`` distance such as an LPIPS
-instance) can be passed as ``perceptual=``; the adversarial term is not provided.
+instance) can be passed as ``perceptual=``; the adversarial term is not provided. The
+consequence of L1 alone: reconstructions keep the coarse contact shading and blur fine texture
+and sharp rims, so the adapted latent drifts towards coarse contact features
+(docs/pretraining.md).
 """
 
 from __future__ import annotations

@@ -22,10 +22,15 @@ order (``"BGR"`` from digit-interface and OpenCV, ``"RGB"`` otherwise) and leave
    other order while keeping the stream's frame history in one place.
 
 The background is the mean of the first ``num_background_frames`` (default 50) blank frames of a
-sensor, as an ``(H, W, 3)`` float32 array in the sensor's colour order and in 0..255 units.
+sensor, as an ``(H, W, 3)`` float32 array in the sensor's colour order and in 0..255 units. The
+mean takes those frames whatever they show: :func:`background_contact_message` (and
+``process_sequence(..., gripper_closed=...)``, which warns with it) finds a closed gripper among
+them, the one sign of contact the frames alone do not give.
 The steps live in :mod:`.steps`; the pipeline, its stream and the constructors in :mod:`.pipeline`.
 """
 
+# The contamination check lives in core, where the episode checker (data/) reaches it too.
+from ..validation import background_contact_message
 from .pipeline import TactilePipeline, TactileStream, for_encoder, for_spec
 from .steps import (
     BACKGROUND_OFFSET,
@@ -60,6 +65,7 @@ __all__ = [
     "ToFloat",
     "ToPortrait",
     "as_frame_batch",
+    "background_contact_message",
     "estimate_background",
     "for_encoder",
     "for_spec",

@@ -13,8 +13,14 @@ import torch
 from torch import nn
 
 from ..protocols import ColorOrder, InputSpec, TactileEncoder
+from ..validation import background_contact_message
 from . import steps
-from .steps import DEFAULT_NUM_BACKGROUND_FRAMES, _check_order, as_frame_batch, estimate_background
+from .steps import (
+    DEFAULT_NUM_BACKGROUND_FRAMES,
+    _check_order,
+    as_frame_batch,
+    estimate_background,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -155,16 +161,35 @@ class TactilePipeline(nn.Module):
         return self.finish(self.frames_to_model(frames, background))
 
     def process_sequence(
-        self, frames: torch.Tensor | np.ndarray, background: Any = None
+        self,
+        frames: torch.Tensor | np.ndarray,
+        background: Any = None,
+        *,
+        gripper_closed: Any = None,
+        name: str = "process_sequence",
     ) -> torch.Tensor:
         """A time-ordered sequence ``(T, H, W, 3)`` uint8 -> ``(T, C, H', W')`` float32.
 
-        ``background`` defaults to :meth:`estimate_background` of the sequence itself (its first
-        ``num_background_frames`` frames are taken to be blank). With a frame stride ``s``,
-        output ``t`` stacks frames ``[t, max(t - s, 0)]``.
+        ``background`` defaults to :meth:`estimate_background` of the sequence itself: the mean
+        of its first ``num_background_frames`` frames, whatever they show. Pass the episode's
+        ``gripper_closed`` ``(T,)`` flags and a closed gripper among those frames (contact that
+        would be subtracted from every frame) logs one warning, starting with ``name`` (say the
+        episode and sensor) and naming the setting; without the flags nothing can tell, and a
+        contact there goes unnoticed. With a frame stride ``s``, output ``t`` stacks frames
+        ``[t, max(t - s, 0)]``.
         """
         x = as_frame_batch(frames)
         if self.needs_background and background is None:
+            if gripper_closed is not None:
+                flags = np.asarray(gripper_closed, dtype=bool).reshape(-1)
+                if len(flags) != x.shape[0]:
+                    raise ValueError(
+                        f"gripper_closed: expected one flag per frame, shape ({x.shape[0]},), "
+                        f"got {tuple(np.shape(gripper_closed))}"
+                    )
+                message = background_contact_message(flags, self.num_background_frames, name)
+                if message is not None:
+                    logger.warning(message)
             background = self.estimate_background(x)
         per_frame = self.frames_to_model(x, background)
         if self.stack is not None:

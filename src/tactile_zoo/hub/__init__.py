@@ -12,7 +12,8 @@ What a ``kind`` means and how a config becomes a module is :mod:`tactile_zoo.reg
 business. :class:`PretrainedMixin` records what built a module (the registry's name and
 arguments, or its own constructor arguments) and hands configs it reads to the builder the
 registry installs with :func:`set_config_builder`: hub sits below the registry and never
-imports it.
+imports it. Hub files (released weight sources, hub ids, downloads that fail at once offline)
+are :mod:`tactile_zoo.hub.download`'s; its public names are importable from here too.
 """
 
 from __future__ import annotations
@@ -22,10 +23,9 @@ import functools
 import inspect
 import json
 import logging
-import pickle
+import os
 import typing
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -34,189 +34,35 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 # Also importable from here, as before; their home is tactile_zoo.constants.
-from .constants import CONFIG_NAME, WEIGHTS_NAME
+from ..constants import CONFIG_NAME, WEIGHTS_NAME
+from .download import (
+    HUB_PREFIX,
+    WeightSource,
+    hub_download,
+    hub_repo_id,
+    missing_path_message,
+    resolve_weight_source,
+)
+from .state_dict import (
+    CheckpointFormatError,
+    CheckpointMismatchError,
+    StateDict,
+    load_state_dict_strict,
+    read_state_dict,
+    unwrap_state_dict,
+)
 
 logger = logging.getLogger(__name__)
 
 #: Version of the config.json layout written by :meth:`PretrainedMixin.save_pretrained`.
 FORMAT_VERSION = 1
 
-StateDict = dict[str, torch.Tensor]
 ModuleT = TypeVar("ModuleT", bound="PretrainedMixin")
 
 
-class CheckpointMismatchError(RuntimeError):
-    """A state dict does not match a module: lists missing, unexpected and mis-shaped keys."""
-
-    def __init__(
-        self,
-        source: str,
-        missing: list[str],
-        unexpected: list[str],
-        mismatched: list[tuple[str, tuple[int, ...], tuple[int, ...]]],
-    ) -> None:
-        self.missing = missing
-        self.unexpected = unexpected
-        self.mismatched = mismatched
-        parts = [f"strict load of {source} failed:"]
-        if missing:
-            parts.append(f"  {len(missing)} missing key(s): {_abbrev(missing)}")
-        if unexpected:
-            parts.append(f"  {len(unexpected)} unexpected key(s): {_abbrev(unexpected)}")
-        if mismatched:
-            shown = [f"{k}: checkpoint {tuple(c)} vs model {tuple(m)}" for k, c, m in mismatched]
-            parts.append(f"  {len(mismatched)} shape mismatch(es): {_abbrev(shown)}")
-        super().__init__("\n".join(parts))
-
-
-class CheckpointFormatError(ValueError):
-    """A checkpoint file cannot be read safely or has an unknown layout."""
-
-
-def _abbrev(items: list[str], limit: int = 25) -> str:
-    head = ", ".join(items[:limit])
-    return head if len(items) <= limit else f"{head}, ... (+{len(items) - limit} more)"
-
-
-def read_state_dict(path: str | Path) -> StateDict:
-    """Read a flat ``{key: tensor}`` state dict from a safetensors or pickle checkpoint.
-
-    Pickles (``.pth``, ``.pt``, ``.ckpt``, ``.bin``) are read only with
-    ``torch.load(weights_only=True)``, which refuses arbitrary Python objects. A Lightning-style
-    ``{"state_dict": ...}`` wrapper is unwrapped.
-
-    Raises:
-        FileNotFoundError: ``path`` does not exist.
-        CheckpointFormatError: the file cannot be read safely or holds no state dict.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint file not found: {path}")
-    if path.suffix == ".safetensors":
-        return load_file(str(path), device="cpu")
-    try:
-        obj = torch.load(str(path), map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, AttributeError) as err:
-        raise CheckpointFormatError(
-            f"{path} cannot be read with torch.load(weights_only=True): it pickles Python objects "
-            "beyond tensors (optimizer state, configs). tactile_zoo never unpickles arbitrary "
-            "code; use the released .safetensors file instead, or re-save only the state dict. "
-            f"Underlying error: {str(err).splitlines()[0]}"
-        ) from err
-    return unwrap_state_dict(obj, str(path))
-
-
-def unwrap_state_dict(obj: object, source: str) -> StateDict:
-    """Return the tensor mapping inside ``obj`` (a state dict or ``{"state_dict": ...}``)."""
-    if isinstance(obj, Mapping) and "state_dict" in obj and isinstance(obj["state_dict"], Mapping):
-        obj = obj["state_dict"]
-    if not isinstance(obj, Mapping) or not obj:
-        raise CheckpointFormatError(f"{source} holds no state dict (got {type(obj).__name__})")
-    non_tensors = [k for k, v in obj.items() if not isinstance(v, torch.Tensor)]
-    if non_tensors:
-        raise CheckpointFormatError(
-            f"{source}: expected a mapping of tensors, found non-tensor entries {_abbrev(non_tensors)}"
-        )
-    return {str(k): v for k, v in obj.items()}
-
-
-def load_state_dict_strict(
-    module: nn.Module,
-    state_dict: Mapping[str, torch.Tensor],
-    *,
-    strict: bool = True,
-    source: str = "checkpoint",
-) -> None:
-    """Load ``state_dict`` into ``module``; with ``strict`` any discrepancy raises.
-
-    Unlike ``nn.Module.load_state_dict(strict=True)``, shape mismatches are collected with the
-    key lists, so one error names everything that is wrong. With ``strict=False`` matching
-    entries load and the discrepancies are logged as a warning.
-
-    Raises:
-        CheckpointMismatchError: ``strict`` and keys are missing, unexpected or mis-shaped.
-    """
-    expected = module.state_dict()
-    missing = sorted(set(expected) - set(state_dict))
-    unexpected = sorted(set(state_dict) - set(expected))
-    mismatched = [
-        (k, tuple(state_dict[k].shape), tuple(expected[k].shape))
-        for k in sorted(set(expected) & set(state_dict))
-        if tuple(state_dict[k].shape) != tuple(expected[k].shape)
-    ]
-    if missing or unexpected or mismatched:
-        err = CheckpointMismatchError(source, missing, unexpected, mismatched)
-        if strict:
-            raise err
-        logger.warning("%s (loading the matching entries because strict=False)", err)
-    bad = {k for k, _, _ in mismatched}
-    loadable = {k: v for k, v in state_dict.items() if k in expected and k not in bad}
-    module.load_state_dict(loadable, strict=False)
-
-
-@dataclass(frozen=True)
-class WeightSource:
-    """Where a component's released weights live on the Hugging Face hub.
-
-    Attributes:
-        repo_id: ``"org/name"``.
-        files: Files to fetch, relative to the repository root.
-        revision: Commit sha the files are pinned to (``None`` follows ``main``).
-        repo_type: ``"model"`` or ``"dataset"``.
-        entry: Path, relative to the repository root, handed to the component's checkpoint
-            reader (a file, or a folder for multi-file layouts); defaults to ``files[0]``.
-        licence: Licence of the weights (SPDX-like id).
-    """
-
-    repo_id: str
-    files: tuple[str, ...]
-    revision: str | None = None
-    repo_type: str = "model"
-    entry: str | None = None
-    licence: str = "unknown"
-
-    def describe(self) -> str:
-        rev = f"@{self.revision[:12]}" if self.revision else "@main"
-        kind = "" if self.repo_type == "model" else f"{self.repo_type}:"
-        return f"hf://{kind}{self.repo_id}{rev}/{self.entry or self.files[0]}"
-
-
-def _hub_download(
-    repo_id: str,
-    filename: str,
-    *,
-    revision: str | None,
-    repo_type: str = "model",
-    cache_dir: str | Path | None = None,
-) -> Path:
-    from huggingface_hub import hf_hub_download
-
-    try:
-        local = hf_hub_download(
-            repo_id,
-            filename,
-            revision=revision,
-            repo_type=repo_type,
-            cache_dir=str(cache_dir) if cache_dir is not None else None,
-            library_name="tactile-zoo",
-        )
-    except Exception as err:  # huggingface_hub raises several unrelated error types here
-        raise FileNotFoundError(
-            f"could not get {filename!r} from the hub repository {repo_id!r} "
-            f"(revision {revision or 'main'}, repo_type {repo_type}); offline runs need the file in "
-            f"the Hugging Face cache. Underlying error: {type(err).__name__}: {err}"
-        ) from err
-    return Path(str(local))
-
-
-def resolve_weight_source(source: WeightSource, *, cache_dir: str | Path | None = None) -> Path:
-    """Fetch (or find in the cache) every file of ``source``; return the local ``entry`` path."""
-    opts = {"revision": source.revision, "repo_type": source.repo_type, "cache_dir": cache_dir}
-    local_files = [_hub_download(source.repo_id, f, **opts) for f in source.files]
-    entry = source.entry or source.files[0]
-    # hf_hub_download returns <snapshot>/<file>; the snapshot root is shared by all files.
-    snapshot_root = Path(str(local_files[0])[: -len(source.files[0])])
-    return snapshot_root / entry
+class CheckpointConfigError(ValueError):
+    """A saved folder's ``config.json`` describes another component (``clip_t`` loaded as
+    ``clip_r``), or another configuration of it, than the module its weights are loaded into."""
 
 
 #: Builds the (unloaded) module a ``config.json`` mapping describes.
@@ -243,23 +89,35 @@ def _installed_builder() -> ConfigBuilder:
 def resolve_pretrained(
     path_or_id: str | Path, *, revision: str | None = None, cache_dir: str | Path | None = None
 ) -> tuple[Path, Path]:
-    """The local ``(config.json, model.safetensors)`` of a saved folder, file or hub id."""
-    path = Path(path_or_id)
-    if path.is_dir():
-        config, weights = path / CONFIG_NAME, path / WEIGHTS_NAME
-    elif path.is_file():
-        config, weights = path.parent / CONFIG_NAME, path
-    elif (
-        isinstance(path_or_id, str)
-        and path_or_id.count("/") == 1
-        and not path_or_id.startswith((".", "/"))
-    ):
-        config = _hub_download(path_or_id, CONFIG_NAME, revision=revision, cache_dir=cache_dir)
-        weights = _hub_download(path_or_id, WEIGHTS_NAME, revision=revision, cache_dir=cache_dir)
+    """The local ``(config.json, model.safetensors)`` of a saved folder, file or hub id.
+
+    Which one ``path_or_id`` names is :func:`~tactile_zoo.hub.download.hub_repo_id`'s rule: a
+    ``Path`` or a string that looks like a path is local and must exist; a hub id is
+    ``"hf-hub:org/name"``, or ``"org/name"`` that is not a local path.
+
+    Raises:
+        FileNotFoundError: at once for a missing local path (naming close matches), or when a
+            hub file cannot be had (see :func:`~tactile_zoo.hub.download.hub_download`).
+    """
+    repo = hub_repo_id(path_or_id)
+    if repo is not None:
+        try:
+            config = hub_download(repo, CONFIG_NAME, revision=revision, cache_dir=cache_dir)
+            weights = hub_download(repo, WEIGHTS_NAME, revision=revision, cache_dir=cache_dir)
+        except FileNotFoundError as err:
+            if str(path_or_id).startswith(HUB_PREFIX):
+                raise
+            raise FileNotFoundError(
+                f"{path_or_id!r} is no local path, so it was read as a hub repository id: {err}"
+            ) from err
     else:
-        raise FileNotFoundError(
-            f"{path_or_id!r} is neither a local folder, a local file, nor a hub id 'org/name'"
-        )
+        path = Path(path_or_id).expanduser()
+        if path.is_dir():
+            config, weights = path / CONFIG_NAME, path / WEIGHTS_NAME
+        elif path.is_file():
+            config, weights = path.parent / CONFIG_NAME, path
+        else:
+            raise FileNotFoundError(missing_path_message(path_or_id))
     for f in (config, weights):
         if not f.is_file():
             raise FileNotFoundError(
@@ -283,6 +141,117 @@ def read_config(config_path: str | Path) -> dict[str, Any]:
             f"(a mapping), missing {missing}"
         )
     return cfg
+
+
+def saved_config(path: str | Path) -> dict[str, Any] | None:
+    """The ``config.json`` of a folder written by ``save_pretrained`` (or of the
+    ``model.safetensors`` file in one), or ``None`` for anything else (upstream checkpoints).
+
+    Raises:
+        CheckpointFormatError: a folder holds both files but its ``config.json`` is not ours.
+    """
+    path = Path(path)
+    if path.is_dir():
+        if (path / CONFIG_NAME).is_file() and (path / WEIGHTS_NAME).is_file():
+            return read_config(path / CONFIG_NAME)
+        return None
+    if path.name != WEIGHTS_NAME or not (path.parent / CONFIG_NAME).is_file():
+        return None
+    # A hub snapshot of upstream weights may hold the upstream library's own config.json.
+    try:
+        return read_config(path.parent / CONFIG_NAME)
+    except (CheckpointFormatError, UnicodeDecodeError):
+        return None
+
+
+def check_saved_identity(saved: Mapping[str, Any], kind: str, name: str, source: str) -> None:
+    """Refuse loading the folder ``source`` (its config ``saved``) as ``kind`` ``name``.
+
+    Raises:
+        CheckpointConfigError: the folder holds another kind or name of component.
+    """
+    if (saved["kind"], saved["name"]) == (kind, name):
+        return
+    how = (
+        f"create_{saved['kind']}({saved['name']!r}, checkpoint=...)"
+        if saved["kind"] in ("encoder", "fusion")
+        else "tactile_zoo.from_pretrained"
+    )
+    raise CheckpointConfigError(
+        f"{source} holds the {saved['kind']} {saved['name']!r}, not the {kind} {name!r}: its "
+        f"weights were trained as {saved['name']!r}; load the folder with {how}"
+    )
+
+
+def config_differences(module: nn.Module, saved: Mapping[str, Any]) -> list[tuple[str, Any, Any]]:
+    """``(field, saved value, module's value)`` for every architecture or preprocessing
+    setting where ``module`` differs from the module the ``config.json`` mapping ``saved``
+    builds.
+
+    Components with a dataclass ``config`` are compared field by field (defaults included, so
+    ``img_size=224`` against a folder saved at 64 is found although the folder lists only its
+    overrides): the saved one is built on the meta device, which allocates nothing. Others
+    compare the constructor arguments both record.
+    """
+    ours = getattr(module, "config", None)
+    if dataclasses.is_dataclass(ours) and not isinstance(ours, type):
+        try:
+            with torch.device("meta"):
+                theirs = getattr(_installed_builder()(saved), "config", None)
+            if type(theirs) is type(ours):
+                a, b = to_jsonable(ours), to_jsonable(theirs)
+                return [(k, b[k], a[k]) for k in a if a[k] != b[k]]
+        except (TypeError, ValueError, KeyError, RuntimeError, NotImplementedError):
+            pass  # a config this version cannot build on meta: compare the arguments below
+    own = _own_config(module)
+    if own is None:
+        return []
+    mine, stored = own["kwargs"], saved["kwargs"]
+    return [
+        (k, stored[k], mine[k]) for k in sorted(set(mine) & set(stored)) if mine[k] != stored[k]
+    ]
+
+
+def _own_config(module: nn.Module) -> dict[str, Any] | None:
+    if not isinstance(module, PretrainedMixin):
+        return None
+    try:
+        return module.pretrained_config()
+    except (ValueError, TypeError):  # a class outside tactile_zoo, or unstorable arguments
+        return None
+
+
+def _check_saved_config(
+    module: nn.Module, saved: Mapping[str, Any], source: str, strict: bool
+) -> None:
+    own = _own_config(module)
+    if own is not None:
+        check_saved_identity(saved, own["kind"], own["name"], source)
+    differences = config_differences(module, saved)
+    if not differences:
+        return
+    shown = "; ".join(f"{k}: folder {old!r}, this module {new!r}" for k, old, new in differences)
+    message = (
+        f"{source}: its {CONFIG_NAME} builds {saved['kind']} {saved['name']!r} differently from "
+        f"the module being loaded ({shown}). A saved folder rebuilds from its own config: drop "
+        "the contradicting argument (create_encoder, create_fusion and tactile_zoo.build read "
+        "the folder's config) or pass the folder's value"
+    )
+    if strict:
+        raise CheckpointConfigError(message)
+    logger.warning("%s (loading anyway because strict=False)", message)
+
+
+def _umask() -> int:
+    try:  # Linux reports it without changing it; os.umask would briefly change it for all threads
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def load_pretrained(
@@ -449,6 +418,9 @@ class PretrainedMixin:
         directory.mkdir(parents=True, exist_ok=True)
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
         save_file(tensors, str(directory / WEIGHTS_NAME), metadata={"format": "pt"})
+        # safetensors writes through a private temporary file (mode 0600): give the weights the
+        # mode of any other file the user writes, so a shared run folder is readable.
+        os.chmod(directory / WEIGHTS_NAME, 0o666 & ~_umask())
         (directory / CONFIG_NAME).write_text(json.dumps(cfg, indent=2, sort_keys=True) + "\n")
         logger.info("saved %s %r to %s", cfg["kind"], cfg["name"], directory)
         return directory
@@ -491,17 +463,28 @@ class PretrainedMixin:
         return self.checkpoint_filter(read_state_dict(path))
 
     def load_checkpoint(self, path: str | Path, *, strict: bool = True) -> None:
-        """Load a checkpoint: our own saved folder, or an upstream file through the key mapping."""
+        """Load a checkpoint: our own saved folder, or an upstream file through the key mapping.
+
+        A folder from ``save_pretrained`` (or its ``model.safetensors``) must hold this very
+        component: another kind or name (a ``clip_t`` fusion loaded into ``clip_r``) raises, and
+        so does a configuration that differs from the folder's (``img_size`` 224 against a
+        folder saved at 64), because such weights often load without any key mismatch.
+
+        Raises:
+            FileNotFoundError: ``path`` does not exist.
+            CheckpointConfigError: the folder holds another component or configuration (with
+                ``strict=False`` a configuration difference is only logged).
+            CheckpointMismatchError: ``strict`` and the keys or shapes do not match.
+        """
         assert isinstance(self, nn.Module)
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"checkpoint not found: {path}")
-        if path.is_dir() and (path / CONFIG_NAME).is_file() and (path / WEIGHTS_NAME).is_file():
-            saved = read_config(path / CONFIG_NAME)["name"]
-            own = (self.__dict__.get("_tz_build_config") or {}).get("name", saved)
-            if saved != own:
-                logger.warning("loading weights saved for %r into %r from %s", saved, own, path)
-            state_dict = load_file(str(path / WEIGHTS_NAME), device="cpu")
+        saved = saved_config(path)
+        if saved is not None:
+            _check_saved_config(self, saved, str(path), strict)
+            weights = path / WEIGHTS_NAME if path.is_dir() else path
+            state_dict = load_file(str(weights), device="cpu")
         else:
             state_dict = self.read_checkpoint(path)
         load_state_dict_strict(self, state_dict, strict=strict, source=str(path))
@@ -509,3 +492,34 @@ class PretrainedMixin:
             if isinstance(part, PretrainedMixin):
                 part.weights_source = str(path)
         logger.info("loaded checkpoint %s into %s", path, type(self).__name__)
+
+
+__all__ = [
+    "COMPONENT_ARG",
+    "CONFIG_NAME",
+    "FORMAT_VERSION",
+    "HUB_PREFIX",
+    "WEIGHTS_NAME",
+    "CheckpointConfigError",
+    "CheckpointFormatError",
+    "CheckpointMismatchError",
+    "ConfigBuilder",
+    "PretrainedMixin",
+    "StateDict",
+    "WeightSource",
+    "check_saved_identity",
+    "config_differences",
+    "hub_download",
+    "hub_repo_id",
+    "init_kwargs",
+    "load_pretrained",
+    "load_state_dict_strict",
+    "read_config",
+    "read_state_dict",
+    "resolve_pretrained",
+    "resolve_weight_source",
+    "saved_config",
+    "set_config_builder",
+    "to_jsonable",
+    "unwrap_state_dict",
+]

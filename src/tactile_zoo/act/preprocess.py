@@ -1,0 +1,201 @@
+"""Raw robot or simulator observations -> the policy's model tensors, exactly as in training.
+
+A policy carries its preprocessing (LeRobot's policy preprocessor): ``policy.preprocessor`` is an
+:class:`ObservationPreprocessor`, its settings (:class:`PreprocessorConfig`) are saved in the
+policy's ``config.json``. It maps one raw observation, as a robot or simulator delivers it::
+
+    observation.images.<camera>   uint8 (H, W, 3) RGB --/255, (3, H, W), resized to the
+                                  training size if it differs--> (1, 3, H, W) float32
+    observation.tactile.<sensor>  uint8 (H, W, 3) in the recorded colour order --the encoder's
+                                  pipeline, one live stream per sensor--> (1, C, H', W') float32
+    observation.state             (S,) --> (1, S) float32
+    observation.gripper_closed    bool --> (1,) bool
+
+to what :class:`~tactile_zoo.data.EpisodeDataset` serves in training (camera scaling, the tactile
+pipeline with each sensor's background and frame history). The background of each sensor is the
+mean of ``num_background_frames`` blank frames given at the start of every episode::
+
+    policy.reset()                                   # resets the streams too
+    for obs in blank_observations:                   # before contact
+        policy.preprocessor.add_blank(obs)
+    action = policy.select_action(raw_obs)           # raw in, absolute targets out
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PREFIX
+from ..observation import ObservationEncoder
+from ..transforms import DEFAULT_NUM_BACKGROUND_FRAMES, TactileStream, for_encoder
+from ..validation import check_positive_int
+from .config import ACTConfig
+
+_COLOR_ORDERS = ("RGB", "BGR")
+
+
+@dataclass
+class PreprocessorConfig:
+    """Settings of :class:`ObservationPreprocessor`, saved with the policy.
+
+    Attributes:
+        tactile_color_order: Channel order of the tactile frames as the sensor delivers them
+            (the training episodes' ``tactile_color_order``; ``"BGR"`` from digit-interface
+            and OpenCV).
+        num_background_frames: Blank frames averaged into each sensor's background at the start
+            of an episode (the training dataset's setting).
+    """
+
+    tactile_color_order: str = "BGR"
+    num_background_frames: int = DEFAULT_NUM_BACKGROUND_FRAMES
+
+    def __post_init__(self) -> None:
+        if self.tactile_color_order not in _COLOR_ORDERS:
+            raise ValueError(
+                f"PreprocessorConfig.tactile_color_order must be one of {_COLOR_ORDERS}, got "
+                f"{self.tactile_color_order!r}"
+            )
+        check_positive_int(self.num_background_frames, "PreprocessorConfig.num_background_frames")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def is_raw_observation(obs: Mapping[str, Any], camera_key: str) -> bool:
+    """Whether ``obs`` is a raw observation: its camera ``camera_key`` is one uint8
+    ``(H, W, 3)`` frame (a numpy array or tensor), not a float ``(B, 3, H, W)`` batch."""
+    x = obs.get(camera_key) if isinstance(obs, Mapping) else None
+    if isinstance(x, np.ndarray):
+        return x.ndim == 3
+    return isinstance(x, torch.Tensor) and x.dtype == torch.uint8 and x.dim() == 3
+
+
+def _uint8_frame(x: object, key: str) -> torch.Tensor:
+    """A raw ``(H, W, 3)`` uint8 frame as a tensor (shared with numpy, no copy)."""
+    if isinstance(x, np.ndarray):
+        x = torch.from_numpy(np.ascontiguousarray(x))
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"{key}: expected a uint8 (H, W, 3) frame, got {type(x).__name__}")
+    if x.dtype != torch.uint8 or x.dim() != 3 or x.shape[-1] != 3:
+        raise ValueError(
+            f"{key}: a raw observation holds one uint8 (H, W, 3) frame per input, got dtype "
+            f"{x.dtype} and shape {tuple(x.shape)}"
+        )
+    return x
+
+
+class ObservationPreprocessor:
+    """Raw observations of one robot -> a model-ready batch of one (see the module docstring).
+
+    Args:
+        obs_encoder: The policy's observation encoder (its cameras, sensors and tactile
+            encoder's ``input_spec`` define the inputs).
+        policy_config: The policy's config; camera frames are resized to the sizes recorded in
+            its ``input_shapes`` (the training size) when they differ.
+        config: Colour order and background settings (default :class:`PreprocessorConfig`).
+
+    Frames are processed on the CPU; ``device`` moves the result.
+    """
+
+    def __init__(
+        self,
+        obs_encoder: ObservationEncoder,
+        policy_config: ACTConfig,
+        config: PreprocessorConfig | None = None,
+    ) -> None:
+        self.config = config or PreprocessorConfig()
+        if not isinstance(self.config, PreprocessorConfig):
+            raise TypeError(f"config must be a PreprocessorConfig, got {type(config).__name__}")
+        self.cameras = obs_encoder.cameras
+        self.tactile_sensors = obs_encoder.tactile_sensors
+        self.uses_gripper_state = obs_encoder.uses_gripper_state
+        self._policy_config = policy_config
+        self.streams: dict[str, TactileStream] = {}
+        if obs_encoder.tactile_encoder is not None:
+            pipeline = for_encoder(
+                obs_encoder.tactile_encoder,
+                color_order=self.config.tactile_color_order,  # type: ignore[arg-type]
+                num_background_frames=self.config.num_background_frames,
+            )
+            self.streams = {s: pipeline.stream() for s in self.tactile_sensors}
+
+    def reset(self) -> None:
+        """Start an episode: forget every sensor's blank frames, background and history."""
+        for stream in self.streams.values():
+            stream.reset()
+
+    @property
+    def ready(self) -> bool:
+        """Whether every sensor has its background (or needs none)."""
+        return all(stream.ready for stream in self.streams.values())
+
+    def add_blank(self, raw_obs: Mapping[str, Any]) -> bool:
+        """Add one blank (no contact) frame per sensor from a raw observation (its
+        ``observation.tactile.<sensor>`` entries; others are ignored). Returns :attr:`ready`."""
+        for s, stream in self.streams.items():
+            key = TACTILE_PREFIX + s
+            if key not in raw_obs:
+                raise KeyError(f"add_blank: the observation has no {key!r} (got {sorted(raw_obs)})")
+            stream.add_blank(_uint8_frame(raw_obs[key], key))
+        return self.ready
+
+    def _camera(self, x: object, key: str) -> torch.Tensor:
+        # The same operations as EpisodeDataset.__getitem__, so the values are bit-identical.
+        image = _uint8_frame(x, key).permute(2, 0, 1).float().div_(255.0)
+        shapes = self._policy_config.input_shapes or {}
+        if key in shapes and tuple(image.shape[1:]) != tuple(shapes[key][1:]):
+            # Bilinear with antialiasing stays in [0, 1] (no overshoot) and matches
+            # downscaling a camera stream to the recorded size.
+            image = F.interpolate(
+                image[None], size=shapes[key][1:], mode="bilinear", antialias=True
+            )[0]
+        return image
+
+    def __call__(
+        self, raw_obs: Mapping[str, Any], *, device: torch.device | str | None = None
+    ) -> dict[str, torch.Tensor]:
+        """One raw observation -> ``{key: tensor with batch dimension 1}`` (see the module
+        docstring); advances each sensor's stream by one frame, so call it once per step."""
+        if not isinstance(raw_obs, Mapping):
+            raise TypeError(f"observation must be a mapping, got {type(raw_obs).__name__}")
+        required = [CAMERA_PREFIX + c for c in self.cameras]
+        required += [TACTILE_PREFIX + s for s in self.tactile_sensors] + [STATE_KEY]
+        if self.uses_gripper_state:
+            required.append(GRIPPER_CLOSED_KEY)
+        missing = [k for k in required if k not in raw_obs]
+        if missing:
+            raise KeyError(f"raw observation is missing {missing}; got {sorted(raw_obs)}")
+        out: dict[str, torch.Tensor] = {}
+        for key in (CAMERA_PREFIX + c for c in self.cameras):
+            out[key] = self._camera(raw_obs[key], key)[None]
+        for s, stream in self.streams.items():
+            key = TACTILE_PREFIX + s
+            if not stream.ready:
+                raise ValueError(
+                    f"{key}: no background yet ({stream.num_blank} of "
+                    f"{self.config.num_background_frames} blank frames): at each episode start "
+                    "call policy.reset(), then policy.preprocessor.add_blank(raw_obs) for "
+                    f"{self.config.num_background_frames} observations without contact"
+                )
+            out[key] = stream(_uint8_frame(raw_obs[key], key))
+        state = torch.as_tensor(np.asarray(raw_obs[STATE_KEY]), dtype=torch.float32)
+        if state.dim() != 1:
+            raise ValueError(
+                f"{STATE_KEY}: a raw observation holds one (S,) state vector, got shape "
+                f"{tuple(state.shape)}"
+            )
+        out[STATE_KEY] = state[None]
+        if GRIPPER_CLOSED_KEY in raw_obs:
+            flag = np.asarray(raw_obs[GRIPPER_CLOSED_KEY])
+            if flag.size != 1:
+                raise ValueError(f"{GRIPPER_CLOSED_KEY}: expected one flag, got shape {flag.shape}")
+            out[GRIPPER_CLOSED_KEY] = torch.tensor([bool(flag.reshape(()))])
+        if device is not None:
+            out = {k: v.to(device) for k, v in out.items()}
+        return out
