@@ -6,8 +6,10 @@ PY := $(VENV)/bin/python
 # torch/torchvision are pinned here (not in pyproject.toml) so the dev/CI install
 # takes the wheels cached on the build machines; users get loose ranges.
 TORCH_PINS := torch==2.14.1 torchvision==0.29.1
+# The docs' Python (generators, examples); the Markdown's code blocks are illustrative.
+DOCS_PY := docs/gen_config_reference.py docs/gen_components.py docs/examples
 
-.PHONY: demo test lint install clean
+.PHONY: demo test lint docs wheel-check install clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -19,7 +21,7 @@ $(VENV)/.installed: pyproject.toml $(PY)
 	touch $@
 
 $(VENV)/.installed-test: $(VENV)/.installed
-	$(PY) -m pip install -q $(TORCH_PINS) -e ".[test]"
+	$(PY) -m pip install -q $(TORCH_PINS) -e ".[test,docs]"
 	touch $@
 
 install: $(VENV)/.installed
@@ -28,11 +30,21 @@ demo: $(VENV)/.installed
 	$(VENV)/bin/tactile-zoo demo
 
 lint: $(VENV)/.installed-test
-	$(VENV)/bin/ruff check src tests benchmarks
-	$(VENV)/bin/ruff format --check src tests benchmarks
+	$(VENV)/bin/ruff check src tests benchmarks $(DOCS_PY)
+	$(VENV)/bin/ruff format --check src tests benchmarks $(DOCS_PY)
+
+# The API reference and guides as a site; --strict fails on broken links and references.
+docs: $(VENV)/.installed-test
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
+
+# The sdist and wheel, installed (not editable) into a fresh venv, smoke-tested from elsewhere.
+wheel-check: $(VENV)/.installed-test
+	PYTHON=$(PYTHON) TORCH_PINS="$(TORCH_PINS)" bash .ci/wheel_smoke.sh
 
 test: lint
 	$(VENV)/bin/pytest
+	$(MAKE) docs
+	$(MAKE) wheel-check
 
 clean:
-	rm -rf $(VENV) build src/*.egg-info .pytest_cache .hypothesis
+	rm -rf $(VENV) build dist site src/*.egg-info .pytest_cache .hypothesis

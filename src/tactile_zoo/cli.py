@@ -1,11 +1,15 @@
-"""The ``tactile-zoo`` command line: ``list``, ``info NAME``, ``demo``, ``train CONFIG``."""
+"""The ``tactile-zoo`` command line: components, demo, training and data checks."""
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import logging
+import os
+import shlex
 import sys
+import textwrap
 from collections.abc import Sequence
 from dataclasses import asdict, is_dataclass
 from typing import Any
@@ -45,21 +49,58 @@ def _param_count(kind: str, entry: Entry) -> str:
     return f"{sum(p.numel() for p in module.parameters()) / 1e6:.2f}M"
 
 
-def cmd_list(_: argparse.Namespace) -> int:
-    from .demo import format_table
+#: ``tactile-zoo list`` fits a terminal of this many columns.
+LIST_WIDTH = 100
+# Widest licence cell before it wraps; the weights column takes what is left.
+_LICENCE_WIDTH = 20
 
-    rows = []
+
+def _weights_cell(entry: Entry) -> str:
+    # The repository and pinned commit; `tactile-zoo info NAME` shows the files too.
+    if entry.weights is None:
+        return "-"
+    return f"{entry.weights.repo_id}@{(entry.weights.revision or 'main')[:12]}"
+
+
+def _wrapped_rows(
+    header: list[str], rows: list[list[str]], caps: list[int | None]
+) -> list[list[str]]:
+    """The header and each row as text lines: left-aligned columns (a ``None`` cap sizes one to
+    its content, the last fills LIST_WIDTH), wider cells wrapping onto continuation lines."""
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
+    widths = [w if cap is None else min(w, cap) for w, cap in zip(widths, caps, strict=True)]
+    widths[-1] = LIST_WIDTH - sum(widths[:-1]) - 2 * (len(widths) - 1)
+    out = []
+    for cells in [header, *rows]:
+        parts = [
+            textwrap.wrap(c, w, break_on_hyphens=False) or [""]
+            for c, w in zip(cells, widths, strict=True)
+        ]
+        out.append(
+            [
+                "  ".join(c.ljust(w) for c, w in zip(line, widths, strict=True)).rstrip()
+                for line in itertools.zip_longest(*parts, fillvalue="")
+            ]
+        )
+    return out
+
+
+def cmd_list(_: argparse.Namespace) -> int:
+    header = ["name", "kind", "params", "licence", "released weights"]
+    rows, summaries = [], []
     for kind, registry in (("encoder", ENCODERS), ("fusion", FUSIONS)):
         for name in registry.names():
             entry = registry.get(name)
-            weights = entry.weights.describe() if entry.weights else "-"
             rows.append(
-                [name, kind, _param_count(kind, entry), entry.licence, weights, entry.summary]
+                [name, kind, _param_count(kind, entry), entry.licence, _weights_cell(entry)]
             )
-    _write(
-        format_table(["name", "kind", "params", "licence", "released weights", "summary"], rows)
-        + "\n"
-    )
+            summaries.append(entry.summary)
+    head, *body = _wrapped_rows(header, rows, [None, None, None, _LICENCE_WIDTH, None])
+    lines = [*head, "-" * LIST_WIDTH]
+    for row_lines, summary in zip(body, summaries, strict=True):
+        lines += row_lines
+        lines += textwrap.wrap(summary, LIST_WIDTH, initial_indent="    ", subsequent_indent="    ")
+    _write("\n".join(lines) + "\n")
     return 0
 
 
@@ -115,7 +156,11 @@ def task_class(name: object) -> type:
 
 
 def train_from_config(values: dict[str, object], overrides: Sequence[str] = ()) -> object:
-    """Run a training config mapping (``task`` + runtime + task fields); returns the FitResult."""
+    """Run a training config mapping (``task`` + runtime + task fields); returns the FitResult.
+
+    Relative paths in ``values`` are taken as they are: resolve them against the config file
+    first (:func:`~tactile_zoo.training.config.resolve_config_paths`), as ``train`` does.
+    """
     from .training import fit
     from .training.config import apply_overrides, split_config
 
@@ -125,10 +170,40 @@ def train_from_config(values: dict[str, object], overrides: Sequence[str] = ()) 
     return fit(cls(task_config), run)
 
 
-def cmd_train(args: argparse.Namespace) -> int:
-    from .training.config import read_mapping_file
+def _resume_hint(args: argparse.Namespace, values: dict[str, object]) -> str:
+    """What to tell the user after Ctrl-C: the latest checkpoint and the command resuming it."""
+    from .training.checkpoint import latest_checkpoint
+    from .training.config import apply_overrides
 
-    result = train_from_config(read_mapping_file(args.config), args.set or ())
+    output_dir = apply_overrides(values, args.set or ()).get("output_dir")
+    latest = latest_checkpoint(str(output_dir)) if isinstance(output_dir, str) else None
+    words = ["train", args.config, *itertools.chain(*(("--set", s) for s in args.set or ()))]
+    processes = os.environ.get("LOCAL_WORLD_SIZE", "1")
+    if os.environ.get("WORLD_SIZE", "1") != "1":
+        command = shlex.join(
+            ["torchrun", f"--nproc_per_node={processes}", "-m", "tactile_zoo.cli", *words]
+        )
+    else:
+        command = shlex.join(["tactile-zoo", *words])
+    saved = (
+        f"latest checkpoint: {latest}"
+        if latest is not None
+        else "no checkpoint was written yet (the run starts again from step 0)"
+    )
+    return f"tactile-zoo: interrupted; {saved}. Resume with:\n    {command}\n"
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from .training.config import read_mapping_file, resolve_config_paths
+
+    values = resolve_config_paths(read_mapping_file(args.config), args.config)
+    try:
+        result = train_from_config(values, args.set or ())
+    except KeyboardInterrupt:
+        # The runtime has written a checkpoint of the last completed step (one process).
+        if os.environ.get("RANK", "0") == "0":
+            sys.stderr.write(_resume_hint(args, values))
+        return EXIT_INTERRUPTED
     r: Any = result
     if r.rank == 0:
         val = [m for _, m in sorted(r.validation.items())]
@@ -141,27 +216,114 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_check_data(args: argparse.Namespace) -> int:
+    from .data.check import check_folder, format_report
+    from .transforms import DEFAULT_NUM_BACKGROUND_FRAMES
+
+    report = check_folder(
+        args.dir,
+        num_background_frames=args.background_frames or DEFAULT_NUM_BACKGROUND_FRAMES,
+        read_frames=not args.metadata_only,
+    )
+    _write("\n".join(format_report(report)) + "\n")
+    return 0 if report.ok else 1
+
+
+def cmd_import_lerobot(args: argparse.Namespace) -> int:
+    from .data.lerobot import import_lerobot
+
+    # The options' dest names are import_lerobot's keyword names.
+    names = ("camera_keys", "state_key", "action_key", "gripper_key", "gripper_threshold", "task")
+    names += ("episodes", "tactile_color_order", "revision", "overwrite")
+    options = {name: getattr(args, name) for name in names}
+    try:
+        written = import_lerobot(
+            args.root, args.out, tactile_keys=args.tactile_keys or (), **options
+        )
+    except (ImportError, FileExistsError) as err:  # no lerobot extra / --overwrite: no traceback
+        sys.stderr.write(f"tactile-zoo: error: {err}\n")
+        return 2
+    _write(f"wrote {len(written)} episodes to {args.out}\n")
+    return 0
+
+
+def _import_lerobot_parser(command: Any) -> None:
+    p = command(
+        "import-lerobot",
+        "convert a LeRobot v3 dataset (folder or hub id; parquet + mp4) into episode files",
+    )
+    p.add_argument("root", help="the dataset folder (meta/info.json), or a hub id org/name")
+    p.add_argument("--out", required=True, help="folder for the episode_*.hdf5 files")
+    p.add_argument(
+        "--tactile-keys",
+        nargs="+",
+        metavar="KEY[=NAME]",
+        help="image features that are tactile streams, e.g. observation.images.digit=left",
+    )
+    p.add_argument(
+        "--camera-keys", nargs="+", metavar="KEY[=NAME]", help="cameras (default: other images)"
+    )
+    p.add_argument("--state-key", default="observation.state")
+    p.add_argument("--action-key", default="action")
+    grip = p.add_mutually_exclusive_group()
+    grip.add_argument("--gripper-key", metavar="COL", help="a boolean gripper-closed column")
+    grip.add_argument(
+        "--gripper-threshold",
+        metavar="INDEX:VALUE",
+        help="closed where state[INDEX] > VALUE (INDEX:<VALUE: below)",
+    )
+    p.add_argument("--task", help="task name for every episode (default: LeRobot's)")
+    p.add_argument("--episodes", nargs="+", type=int, metavar="N", help="episode indices")
+    p.add_argument("--tactile-color-order", choices=("RGB", "BGR"), default="RGB")
+    p.add_argument("--revision", help="hub revision of a dataset id")
+    p.add_argument("--overwrite", action="store_true", help="replace existing episode files")
+    p.set_defaults(func=cmd_import_lerobot)
+
+
+#: Exit status after Ctrl-C (128 + SIGINT), as shells report it.
+EXIT_INTERRUPTED = 130
+
+
+def _verbose_flag(parser: argparse.ArgumentParser, default: object) -> None:
+    parser.add_argument(
+        "-v", "--verbose", action="store_true", default=default, help="log at INFO level"
+    )
+
+
 def make_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="tactile-zoo", description=__doc__)
-    parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
-    sub = parser.add_subparsers(dest="command", required=True)
-    sub.add_parser("list", help="registered encoders and fusions").set_defaults(func=cmd_list)
-    info = sub.add_parser("info", help="config, input spec and weight source of one component")
+    parser = argparse.ArgumentParser(
+        prog="tactile-zoo", formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    _verbose_flag(parser, False)
+    # -v after the command too: SUPPRESS leaves the value set before it alone when absent.
+    verbose = argparse.ArgumentParser(add_help=False)
+    _verbose_flag(verbose, argparse.SUPPRESS)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(name: str, help: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=help, description=help, parents=[verbose])
+
+    command("list", "registered encoders and fusions").set_defaults(func=cmd_list)
+    info = command("info", "config, input spec and weight source of one component")
     info.add_argument("name")
     info.set_defaults(func=cmd_info)
-    demo = sub.add_parser("demo", help="every encoder x fusion pair on a real DIGIT frame")
+    demo = command("demo", "every encoder x fusion pair on a real DIGIT frame")
     demo.add_argument("--encoders", default="*", help="fnmatch pattern of encoders to show")
     demo.add_argument("--fusions", default="*", help="fnmatch pattern of fusions to show")
     demo.add_argument(
         "--act-steps", type=int, default=150, help="ACT training steps (0 skips the ACT part)"
     )
     demo.set_defaults(func=cmd_demo)
-    train = sub.add_parser(
+    train = command(
         "train",
-        help="run a training config: act, clip_r, clip_t, sarl, unit or sparsh (torchrun for "
+        "run a training config: act, clip_r, clip_t, sarl, unit or sparsh (torchrun for "
         "DDP); the same command on the same output_dir resumes",
     )
-    train.add_argument("config", help="a .yaml/.yml/.json file naming its task (task: act)")
+    train.add_argument(
+        "config",
+        help="a .yaml/.yml/.json file naming its task (task: act); relative paths in it are "
+        "relative to its folder",
+    )
     train.add_argument(
         "--set",
         action="append",
@@ -169,6 +331,30 @@ def make_parser() -> argparse.ArgumentParser:
         help="override a dotted config key, e.g. --set steps=100 --set policy.chunk_size=60",
     )
     train.set_defaults(func=cmd_train)
+    check = command(
+        "check-data",
+        "validate a folder of episode files before training: streams, shapes, lengths, "
+        "gripper signal, blank frames; exit 1 on problems",
+    )
+    check.add_argument("dir", help="folder of *.hdf5 episodes")
+    check.add_argument(
+        "--background-frames",
+        type=int,
+        default=None,
+        metavar="N",
+        help="leading frames that must be blank (num_background_frames; default 50)",
+    )
+    check.add_argument(
+        "--metadata-only",
+        action="store_true",
+        help="skip decoding every frame (faster; corrupt chunks go unnoticed)",
+    )
+    check.set_defaults(func=cmd_check_data)
+    _import_lerobot_parser(command)
+    # Last, so that it lists every command the parser has.
+    parser.description = "Touch for robot-learning policies.\n\n" + textwrap.fill(
+        "commands: " + ", ".join(sub.choices), 78, break_on_hyphens=False
+    )
     return parser
 
 
@@ -181,6 +367,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     try:
         return int(args.func(args))
+    except KeyboardInterrupt:
+        sys.stderr.write("tactile-zoo: interrupted\n")
+        return EXIT_INTERRUPTED
     except (KeyError, ValueError, FileNotFoundError) as err:
         msg = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
         sys.stderr.write(f"tactile-zoo: error: {msg}\n")
