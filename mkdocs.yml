@@ -48,6 +48,7 @@ nav:
       - Configuration reference: configuration.md
       - Adding a component: adding_a_component.md
       - Composing your own policy: composing.md
+      - Testing: testing.md
   - Encoders:
       - Sparsh: encoders/sparsh.md
       - T3: encoders/t3.md

@@ -130,7 +130,13 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run
 
-    run(_write, encoders=args.encoders, fusions=args.fusions, act_steps=args.act_steps)
+    run(
+        _write,
+        encoders=args.encoders,
+        fusions=args.fusions,
+        act_steps=args.act_steps,
+        full=args.full,
+    )
     return 0
 
 
@@ -307,11 +313,16 @@ def make_parser() -> argparse.ArgumentParser:
     info = command("info", "config, input spec and weight source of one component")
     info.add_argument("name")
     info.set_defaults(func=cmd_info)
-    demo = command("demo", "every encoder x fusion pair on a real DIGIT frame")
+    demo = command(
+        "demo", "encoder x fusion pairs on a DIGIT contact frame, then a tiny ACT closed loop"
+    )
     demo.add_argument("--encoders", default="*", help="fnmatch pattern of encoders to show")
     demo.add_argument("--fusions", default="*", help="fnmatch pattern of fusions to show")
     demo.add_argument(
-        "--act-steps", type=int, default=150, help="ACT training steps (0 skips the ACT part)"
+        "--full", action="store_true", help="every registered pair (default: representative ones)"
+    )
+    demo.add_argument(
+        "--act-steps", type=int, default=None, help="ACT training steps (0 skips the ACT part)"
     )
     demo.set_defaults(func=cmd_demo)
     train = command(

@@ -1,32 +1,107 @@
-"""``tactile-zoo demo``: every registered encoder x fusion pair on a real DIGIT frame.
+"""``tactile-zoo demo``: encoder x fusion pairs on a DIGIT contact frame, then a tiny ACT.
 
-The tactile input is the MIT-licensed DIGIT background frame shipped in ``tactile_zoo/assets``
-(from facebookresearch/tacto, see ``assets/TACTO_LICENSE``), fed to both sensors through each
-encoder's own preprocessing pipeline; the two camera images are seeded synthetic frames.
+The tactile input of the table is a generated contact (:func:`~tactile_zoo.data.synthetic.
+digit_contact_frames`: an indentation pressed into the MIT-licensed DIGIT background frame
+shipped in ``tactile_zoo/assets``, from facebookresearch/tacto, see ``assets/TACTO_LICENSE``),
+one per sensor, fed through each encoder's own preprocessing pipeline with the blank frame as
+the background, so background-subtracting encoders see the contact and not a grey image; the
+two camera images are seeded synthetic frames. By default the table shows
+:data:`DEFAULT_PAIRS` (each tactile encoder family once, every fusion once), ``full=True``
+(``tactile-zoo demo --full``) every registered pair. Progress goes to stderr: a tqdm bar on a
+terminal, a line per step otherwise.
 """
 
 from __future__ import annotations
 
+import functools
+import logging
+import os
 import statistics
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
-from .assets import DIGIT_BACKGROUND, load_digit_frame
+from .assets import DIGIT_BACKGROUND
 from .constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PREFIX
-from .data.synthetic import NUM_JOINTS, SQUEEZE, GraspScript
+from .data.synthetic import NUM_JOINTS, SQUEEZE, GraspScript, digit_contact_frames
 from .observation import ObservationEncoder
+from .protocols import TactileEncoder
 from .registry import create_encoder, create_fusion, list_encoders, list_fusions
 from .transforms import for_encoder
 
 CAMERAS = ("wrist", "side")
 SENSORS = ("left", "right")
-CAMERA_HW = (240, 320)
+CAMERA_HW = (120, 160)
+#: The table's default rows: every tactile encoder family once (the smaller Sparsh, ViT-S) and
+#: every fusion once; ``full=True`` builds every registered pair instead (30 rows: 2.5 minutes
+#: on one thread of the development machine, against 1.7 minutes for the whole default demo).
+DEFAULT_PAIRS: tuple[tuple[str, str], ...] = (
+    ("resnet18", "concat"),
+    ("resnet18", "film"),
+    ("resnet18", "gca"),
+    ("resnet18", "clip_r"),
+    ("sarl", "clip_t"),
+    ("sparsh_small", "concat"),
+    ("t3", "concat"),
+    ("unit", "concat"),
+)
+#: ACT training steps of the default demo.
+DEFAULT_ACT_STEPS = 40
+
+
+class _Progress:
+    """Progress on stderr: a tqdm bar on a terminal, else one line per step."""
+
+    def __init__(self, total: int, desc: str) -> None:
+        self.tty = sys.stderr.isatty()
+        self.bar = tqdm(total=total, desc=desc, unit="step", disable=not self.tty, leave=False)
+        self.total, self.done, self.desc = total, 0, desc
+
+    def step(self, what: str) -> None:
+        """Announce the step about to run (``what``); the previous one counts as done."""
+        if self.tty:
+            self.bar.set_postfix_str(what)
+            if self.done:
+                self.bar.update(1)
+        else:
+            sys.stderr.write(f"[{self.desc} {self.done + 1}/{self.total}] {what}\n")
+            sys.stderr.flush()
+        self.done += 1
+
+    def close(self) -> None:
+        if self.done:
+            self.bar.update(1)
+        self.bar.close()
+
+
+@contextmanager
+def _step_lines(enabled: bool) -> Iterator[None]:
+    """While ``enabled``, the training runtime's INFO lines (loss every ``log_every`` steps) go
+    to stderr, since without a terminal its tqdm bar is off."""
+    runtime_logger = logging.getLogger("tactile_zoo.training.runtime")
+    if not enabled or runtime_logger.isEnabledFor(logging.INFO):
+        yield  # -v already shows them
+        return
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("  [demo ACT] %(message)s"))
+    level, propagate = runtime_logger.level, runtime_logger.propagate
+    runtime_logger.addHandler(handler)
+    runtime_logger.setLevel(logging.INFO)
+    runtime_logger.propagate = False  # a root handler would print each line twice
+    try:
+        yield
+    finally:
+        runtime_logger.removeHandler(handler)
+        runtime_logger.setLevel(level)
+        runtime_logger.propagate = propagate
 
 
 def count_parameters(module: torch.nn.Module, trainable_only: bool = False) -> int:
@@ -57,76 +132,135 @@ def format_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join([line(header), line(["-" * w for w in widths]), *(line(r) for r in rows)])
 
 
-def encoder_fusion_table(
-    write: Callable[[str], None], *, encoders: str = "*", fusions: str = "*"
-) -> None:
-    """Build every encoder x fusion pair and write a table of shapes, sizes and latency.
+def demo_pairs(
+    encoders: str = "*", fusions: str = "*", *, full: bool = False
+) -> list[tuple[str, str]]:
+    """The ``(encoder, fusion)`` rows of the table: :data:`DEFAULT_PAIRS` when neither pattern
+    narrows the registry and ``full`` is off, else every registered pair the fnmatch patterns
+    ``encoders`` and ``fusions`` match, encoder by encoder."""
+    if not full and encoders == "*" and fusions == "*":
+        known_e, known_f = set(list_encoders()), set(list_fusions())
+        return [(e, f) for e, f in DEFAULT_PAIRS if e in known_e and f in known_f]
+    pairs = [(e, f) for e in list_encoders(encoders) for f in list_fusions(fusions)]
+    if not pairs:
+        raise ValueError(
+            f"no registered encoder x fusion pair matches encoders={encoders!r}, "
+            f"fusions={fusions!r}; see `tactile-zoo list`"
+        )
+    return pairs
 
-    ``encoders`` and ``fusions`` are fnmatch patterns over registry names. Aliases (a name
-    that builds the same class with the same config as an earlier one, e.g. ``sparsh`` and
-    ``sparsh_base``) are listed once, not measured twice.
+
+def contact_inputs(encoder: TactileEncoder, sensors: Sequence[str] = SENSORS) -> torch.Tensor:
+    """One generated DIGIT contact per sensor through ``encoder``'s pipeline: ``(S, C, H, W)``.
+
+    The background is the blank frame the contacts were pressed into, so an encoder that
+    subtracts a background sees the indentation on grey.
     """
-    frame = load_digit_frame()
+    contacts, blank = digit_contact_frames(len(sensors), seed=0)
+    return for_encoder(encoder, color_order="BGR")(contacts, background=blank)
+
+
+def encoder_fusion_table(
+    write: Callable[[str], None],
+    *,
+    encoders: str = "*",
+    fusions: str = "*",
+    full: bool = False,
+) -> None:
+    """Build encoder x fusion pairs (:func:`demo_pairs`) and write a table of shapes, sizes and
+    latency on one generated DIGIT contact per sensor (:func:`contact_inputs`).
+
+    Aliases (a name that builds the same class with the same config as an earlier one, e.g.
+    ``sparsh`` and ``sparsh_base``) are listed once, not measured twice.
+    """
+    pairs = demo_pairs(encoders, fusions, full=full)
     gen = torch.Generator().manual_seed(0)
     cameras = {CAMERA_PREFIX + c: torch.rand(1, 3, *CAMERA_HW, generator=gen) for c in CAMERAS}
     header = "encoder|fusion|tactile in|tactile tokens|fused tokens|params|trainable|ms/step"
     rows = []
     seen: dict[tuple[type, str], str] = {}
+    built: dict[str, tuple[TactileEncoder, torch.Tensor] | None] = {}
     torch.manual_seed(0)
-    for enc_name in list_encoders(encoders):
-        encoder = create_encoder(enc_name)
-        identity = (type(encoder), repr(getattr(encoder, "config", enc_name)))
-        if identity in seen:
-            write(f"({enc_name} is an alias of {seen[identity]})\n")
+    progress = _Progress(len(pairs), "demo table")
+    for enc_name, fusion_name in pairs:
+        progress.step(f"{enc_name} x {fusion_name}")
+        if enc_name not in built:
+            encoder = create_encoder(enc_name)
+            identity = (type(encoder), repr(getattr(encoder, "config", enc_name)))
+            if identity in seen:
+                write(f"({enc_name} is an alias of {seen[identity]})\n")
+                built[enc_name] = None
+            else:
+                seen[identity] = enc_name
+                built[enc_name] = (encoder, contact_inputs(encoder))  # (S, C, H, W)
+        entry = built[enc_name]
+        if entry is None:
             continue
-        seen[identity] = enc_name
-        # The bundled frame is a blank (no-contact) background, so it doubles as the background.
-        tactile = for_encoder(encoder, color_order="BGR")(frame, background=frame)
+        encoder, tactile = entry
+        # A fusion that freezes the tactile encoder (CLIP) turns its gradients off in place;
+        # the next pair reuses the encoder, so its trainable count must start from the same.
+        module = cast(torch.nn.Module, encoder)
+        trainable = [p.requires_grad for p in module.parameters()]
         obs = dict(cameras)
-        obs.update({TACTILE_PREFIX + s: tactile for s in SENSORS})
+        obs.update({TACTILE_PREFIX + s: tactile[i : i + 1] for i, s in enumerate(SENSORS)})
         obs[GRIPPER_CLOSED_KEY] = torch.ones(1, dtype=torch.bool)
+        fusion = create_fusion(
+            fusion_name, dim=512, tactile_dim=encoder.embed_dim, num_tactile_sensors=len(SENSORS)
+        )
+        model = ObservationEncoder(
+            cameras=CAMERAS,
+            tactile_sensors=SENSORS,
+            dim=512,
+            tactile_encoder=encoder,
+            fusion=fusion,
+        ).eval()
+        # The tactile token shape, read off the model's own forward (the sensors run as one
+        # batch of S): no extra encoder call.
+        seen_shapes: list[tuple[int, ...]] = []
+
+        def record(
+            module: torch.nn.Module, args: object, out: torch.Tensor, shapes: list = seen_shapes
+        ) -> None:
+            shapes.append(tuple(out.shape))
+
+        hook = module.register_forward_hook(record)
         with torch.inference_mode():
-            tactile_tokens = tuple(encoder(tactile).shape)
-        for fusion_name in list_fusions(fusions):
-            fusion = create_fusion(
-                fusion_name,
-                dim=512,
-                tactile_dim=encoder.embed_dim,
-                num_tactile_sensors=len(SENSORS),
-            )
-            model = ObservationEncoder(
-                cameras=CAMERAS,
-                tactile_sensors=SENSORS,
-                dim=512,
-                tactile_encoder=encoder,
-                fusion=fusion,
-            ).eval()
-            with torch.inference_mode():
-                tokens, _ = model(obs)
-                ms = median_latency_ms(lambda model=model, obs=obs: model(obs))
-            shapes = [
-                "x".join(map(str, s[1:])) for s in (tactile.shape, tactile_tokens, tokens.shape)
-            ]
-            sizes = [
-                f"{count_parameters(model, trainable) / 1e6:.2f}M" for trainable in (False, True)
-            ]
-            rows.append([enc_name, fusion_name, *shapes, *sizes, f"{ms:.1f}"])
+            tokens, _ = model(obs)
+            hook.remove()
+            # The forward above warmed up; the median of two more keeps the default table fast.
+            ms = median_latency_ms(functools.partial(model, obs), warmup=0, repeats=2)
+        shapes = [
+            "x".join(map(str, s[1:])) for s in (tactile[:1].shape, seen_shapes[0], tokens.shape)
+        ]
+        sizes = [f"{count_parameters(model, trainable) / 1e6:.2f}M" for trainable in (False, True)]
+        rows.append([enc_name, fusion_name, *shapes, *sizes, f"{ms:.1f}"])
+        for p, flag in zip(module.parameters(), trainable, strict=True):
+            p.requires_grad_(flag)
+    progress.close()
+    which = "every registered pair" if full else "the selected pairs"
+    if not full and encoders == "*" and fusions == "*":
+        which = "representative pairs (tactile-zoo demo --full: every pair)"
     write(
-        f"Observation encoders on the bundled DIGIT frame ({DIGIT_BACKGROUND}, MIT, tacto) for "
-        f"sensors {SENSORS}, synthetic {CAMERA_HW[0]}x{CAMERA_HW[1]} images for cameras {CAMERAS}; "
-        f"batch 1, fp32, {torch.get_num_threads()} CPU threads:\n"
+        f"Observation encoders, {which}, on a generated DIGIT contact per sensor {SENSORS} (an "
+        f"indentation on the bundled {DIGIT_BACKGROUND}, MIT, tacto; background = the blank "
+        f"frame), synthetic {CAMERA_HW[0]}x{CAMERA_HW[1]} images for cameras {CAMERAS}; batch 1, "
+        f"fp32, {torch.get_num_threads()} CPU threads:\n"
     )
     write(format_table(header.split("|"), rows) + "\n")
 
 
-def act_demo(write: Callable[[str], None], *, steps: int = 150, num_episodes: int = 6) -> None:
+def act_demo(
+    write: Callable[[str], None], *, steps: int = DEFAULT_ACT_STEPS, num_episodes: int = 6
+) -> None:
     """Train a tiny visuo-tactile ACT on synthetic grasps, then run it closed-loop.
 
     Writes ``num_episodes`` synthetic episodes (the bundled DIGIT frame with contact blobs that
     grow with a scripted gripper force, see :mod:`tactile_zoo.data.synthetic`) to a temporary
     folder, trains a tiny ACT (ResNet-18 cameras and touch, concat fusion, D = 64, chunk 20) on
-    all but one of them for ``steps`` steps (about a minute on two CPU cores), reloads it from
+    all but one of them for ``steps`` steps (validated halfway and at the end), reloads it from
     its saved folder and drives the scene of an unseen episode with temporal ensembling.
+    Progress: the runtime's tqdm bar on a terminal, else its loss line every ``steps / 8``
+    steps and a line per phase on stderr.
     """
     import tempfile
 
@@ -136,7 +270,7 @@ def act_demo(write: Callable[[str], None], *, steps: int = 150, num_episodes: in
     from .training.act import ACTTask, ACTTaskConfig
 
     num_blank = 10
-    scene = {
+    scene: dict[str, Any] = {
         "length": 60,
         "camera_hw": (48, 64),
         "tactile_hw": (80, 60),
@@ -154,11 +288,13 @@ def act_demo(write: Callable[[str], None], *, steps: int = 150, num_episodes: in
         "latent_dim": 8,
         "temporal_ensemble_coeff": 0.01,
         # A minute of training needs a larger step than the study's 1e-5.
-        "lr": 3e-4,
-        "backbone_lr": 1e-4,
+        "lr": 1e-3,
+        "backbone_lr": 3e-4,
     }
     with tempfile.TemporaryDirectory(prefix="tactile_zoo_act_demo_") as tmp:
         root = Path(tmp)
+        progress = _Progress(3, "demo ACT")
+        progress.step(f"writing {num_episodes} synthetic episodes")
         make_synthetic_episodes(root / "episodes", num_episodes, **scene)
         task = ACTTask(
             ACTTaskConfig(
@@ -169,7 +305,7 @@ def act_demo(write: Callable[[str], None], *, steps: int = 150, num_episodes: in
                 vision_pretrained=False,
                 policy=policy_config,
                 val_episodes=1,
-                val_samples=32,
+                val_samples=16,
                 num_background_frames=num_blank,
             )
         )
@@ -177,17 +313,21 @@ def act_demo(write: Callable[[str], None], *, steps: int = 150, num_episodes: in
             output_dir=str(root / "run"),
             steps=steps,
             batch_size=8,
-            val_every=max(1, steps // 3),
-            log_every=max(1, steps // 10),
+            val_every=max(1, steps // 2),
+            log_every=max(1, steps // 8),
             checkpoint_every=0,
         )
+        progress.step(f"training {steps} steps")
         start = time.perf_counter()
-        result = fit(task, run)
+        with _step_lines(enabled=not progress.tty):
+            result = fit(task, run)
         train_s = time.perf_counter() - start
+        progress.step("closed-loop replay in an unseen episode")
         policy = ACTPolicy.from_pretrained(result.export_dir)
         rollout = replay_closed_loop(
             policy, grasp_script(seed=10_000, **scene), num_background_frames=num_blank
         )
+        progress.close()
     losses = result.losses
     marks = sorted({0, len(losses) // 4, len(losses) // 2, 3 * len(losses) // 4, len(losses) - 1})
     step_ms = sorted(rollout.step_ms)
@@ -308,9 +448,44 @@ def replay_closed_loop(
 
 
 def run(
-    write: Callable[[str], None], *, encoders: str = "*", fusions: str = "*", act_steps: int = 150
+    write: Callable[[str], None],
+    *,
+    encoders: str = "*",
+    fusions: str = "*",
+    act_steps: int | None = None,
+    full: bool = False,
 ) -> None:
-    """Run every section of the demo (``act_steps=0`` skips the ACT section)."""
-    encoder_fusion_table(write, encoders=encoders, fusions=fusions)
-    if act_steps > 0:
-        act_demo(write, steps=act_steps)
+    """Run every section of the demo: the table (:func:`encoder_fusion_table`; ``full`` for
+    every pair) and the ACT run (:func:`act_demo`, ``act_steps`` steps, default
+    :data:`DEFAULT_ACT_STEPS`; 0 skips it)."""
+    steps = DEFAULT_ACT_STEPS if act_steps is None else act_steps
+    before = torch.get_num_threads()
+    threads = demo_threads()
+    torch.set_num_threads(threads)
+    try:
+        if threads < before:
+            write(
+                f"(the CPUs are busy, load {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores: "
+                f"running on {threads} thread(s) instead of {before}, which is faster then)\n"
+            )
+        encoder_fusion_table(write, encoders=encoders, fusions=fusions, full=full)
+        if steps > 0:
+            act_demo(write, steps=steps)
+    finally:
+        torch.set_num_threads(before)
+
+
+def demo_threads() -> int:
+    """Intra-op threads for the demo: torch's default, less the cores other work keeps busy.
+
+    On a shared machine, OpenMP threads that find their cores taken spin against each other:
+    on two cores with a load of 2, two threads ran the ACT section 3.7x slower than one.
+    So the demo uses ``cpu_count - floor(1-minute load)`` threads, at least one and at most
+    torch's default (where the load average is unknown, torch's default).
+    """
+    default = torch.get_num_threads()
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):
+        return default
+    return max(1, min(default, (os.cpu_count() or 1) - int(load)))

@@ -473,7 +473,7 @@ class ClipRSampler(_ClipBatchSampler):
         return episodes, np.array(frames, dtype=np.int64), flags
 
 
-# Memory for the per-episode counts a ClipTSampler keeps (about 150 kB per 600-frame episode
+# Memory for the per-episode counts a ClipTSampler keeps (about 180 kB per 600-frame episode
 # at the paper's sizes); episodes beyond it rebuild theirs per draw (a few milliseconds).
 _KEEP_DRAW_BYTES = 256 * 2**20
 

@@ -155,7 +155,9 @@ class SpacedDraw:
 def _pick(rng: np.random.Generator, weights: np.ndarray) -> int:
     """An index drawn with probability proportional to ``weights`` (non-negative, not all 0)."""
     cumulative = np.cumsum(weights)
-    return int(np.searchsorted(cumulative, rng.random() * cumulative[-1], side="right"))
+    i = int(np.searchsorted(cumulative, rng.random() * cumulative[-1], side="right"))
+    # The product can round up to the total: that draw belongs to the last positive weight.
+    return i if i < len(weights) else int(np.flatnonzero(weights)[-1])
 
 
 def _spaced_subset(

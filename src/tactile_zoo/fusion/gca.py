@@ -9,7 +9,10 @@ and values, with a pre-LayerNorm on the query stream and Flamingo's tanh gate::
     out = [visual + e_visual, x_sensor_0 + e_0, x_sensor_1 + e_1, ...]
 
 ``alpha`` is a learned scalar initialised to 0, so GCA is exactly Concat at initialisation. No
-proprioceptive input is used (paper Section III-D). Set ``record_attention = True`` to keep the
+proprioceptive input is used (paper Section III-D). The keys carry no positional embedding (a
+fusion is not given the visual tokens' positions), so the attention picks visual tokens by
+content only, not by place or camera; docs/fusion/gca.md says what that means and what a
+switch would need. Set ``record_attention = True`` to keep the
 attention weights of the last forward in :attr:`GCAFusion.last_attention`.
 """
 
