@@ -49,6 +49,7 @@ nav:
       - Adding a component: adding_a_component.md
       - Composing your own policy: composing.md
       - Testing: testing.md
+      - Performance: performance.md
   - Encoders:
       - Sparsh: encoders/sparsh.md
       - T3: encoders/t3.md
