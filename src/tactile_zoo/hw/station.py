@@ -1,0 +1,290 @@
+"""The study's real station: one FR3 follower with a Franka Hand, two DIGITs on the fingers and
+two RealSense cameras, as a :class:`~tactile_zoo.rollout.Station`.
+
+State ``(8,)``: the 7 joint positions (rad) and the gripper width (m). Action ``(8,)``: 7
+absolute joint targets (rad, tracked by joint impedance) and a gripper command (``>= 0.5``
+closes, below opens). Observations follow :mod:`tactile_zoo.rollout.station`: camera frames
+RGB, DIGIT frames BGR, each stream with the host time (ns) of its newest frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PREFIX
+from ..rollout.station import Observation, StationSpec, timestamp_key
+from .device import DeviceError, FrameDevice
+from .franka import FR3_HOME, FR3_Q_MAX, FR3_Q_MIN, GRIPPER_MAX_WIDTH, Arm
+
+logger = logging.getLogger(__name__)
+
+#: Names of the FR3 station's state and action entries.
+FR3_STATE_NAMES = (*(f"joint{i}" for i in range(1, 8)), "gripper_width")
+FR3_ACTION_NAMES = (*(f"joint{i}" for i in range(1, 8)), "gripper")
+#: A gripper command at or above this closes the hand.
+GRIPPER_CLOSE_THRESHOLD = 0.5
+
+
+@dataclass(frozen=True)
+class FR3StationConfig:
+    """How to build an :class:`FR3Station` (the ``station:`` block of a record / run-policy
+    config).
+
+    Attributes:
+        host: The follower's FCI address (franky-sim: its loopback address).
+        realtime: Enforce real-time scheduling (PREEMPT_RT kernel).
+        digits: Tactile sensor name -> DIGIT serial.
+        cameras: Camera name -> RealSense serial.
+        camera_width: Colour stream width (px).
+        camera_height: Colour stream height (px).
+        camera_fps: Colour stream rate.
+        digit_resolution: ``"QVGA"`` (default) or ``"VGA"``.
+        digit_fps: DIGIT rate (60 or 30 at QVGA).
+        led_intensity: DIGIT LED intensity 0..15.
+        home: Joint configuration (rad) ``reset`` moves to.
+        control_hz: Rate the station is stepped at.
+        max_joint_step: Largest joint target change per control step (rad).
+        frame_timeout_s: Longest wait for a device's first frame.
+        fake: Build :mod:`tactile_zoo.hw.fakes` devices (grey frames, an in-memory arm)
+            instead of the hardware: a dry run of a recording or rollout setup.
+    """
+
+    host: str = "172.16.0.2"
+    realtime: bool = False
+    digits: Mapping[str, str] = field(default_factory=lambda: {"left": "", "right": ""})
+    cameras: Mapping[str, str] = field(default_factory=lambda: {"front": "", "wrist": ""})
+    camera_width: int = 640
+    camera_height: int = 480
+    camera_fps: int = 30
+    digit_resolution: str = "QVGA"
+    digit_fps: int = 60
+    led_intensity: int = 15
+    home: tuple[float, ...] = FR3_HOME
+    control_hz: float = 30.0
+    max_joint_step: float = 0.05
+    frame_timeout_s: float = 2.0
+    fake: bool = False
+
+    def __post_init__(self) -> None:
+        if len(self.home) != 7:
+            raise ValueError(f"FR3StationConfig.home: expected 7 joint positions, got {self.home}")
+        if not self.digits and not self.cameras:
+            raise ValueError("FR3StationConfig: expected at least one DIGIT or camera")
+        if not self.fake:
+            unset = [n for n, s in {**self.digits, **self.cameras}.items() if not s]
+            if unset:
+                raise ValueError(
+                    f"FR3StationConfig: no serial for {unset} (`tactile-zoo devices` lists them;"
+                    " fake: true for a dry run)"
+                )
+        if self.max_joint_step <= 0 or self.control_hz <= 0:
+            raise ValueError("FR3StationConfig: max_joint_step and control_hz must be positive")
+
+
+def fr3_spec(
+    cameras: Mapping[str, tuple[int, int, int]],
+    tactile: Mapping[str, tuple[int, int, int]],
+    *,
+    control_hz: float = 30.0,
+    max_joint_step: float = 0.05,
+) -> StationSpec:
+    """The :class:`StationSpec` of an FR3 station with these streams (joint limits of the FR3,
+    gripper command in [0, 1])."""
+    return StationSpec(
+        cameras=dict(cameras),
+        tactile=dict(tactile),
+        state_names=FR3_STATE_NAMES,
+        action_names=FR3_ACTION_NAMES,
+        action_low=(*FR3_Q_MIN, 0.0),
+        action_high=(*FR3_Q_MAX, 1.0),
+        max_step=(*(max_joint_step,) * 7, 1.0),
+        control_hz=control_hz,
+        tactile_color_order="BGR",
+        extras={"gripper_max_width": GRIPPER_MAX_WIDTH},
+    )
+
+
+class FR3Station:
+    """An FR3 arm + cameras + DIGITs as a :class:`~tactile_zoo.rollout.Station`.
+
+    Args:
+        arm: The follower (:class:`~tactile_zoo.hw.franka.FrankaArm`, or a fake).
+        cameras: Camera name -> RGB :class:`~tactile_zoo.hw.device.FrameDevice`.
+        tactile: Sensor name -> BGR frame device (:class:`~tactile_zoo.hw.digit.Digit`).
+        home: Joint configuration ``reset`` moves to.
+        control_hz, max_joint_step: Go into :attr:`spec`.
+        frame_timeout_s: Longest wait for a device's first frame.
+
+    Devices are connected on construction (``close`` releases them); a device failure raises
+    a :class:`~tactile_zoo.hw.device.DeviceError`.
+    """
+
+    def __init__(
+        self,
+        arm: Arm,
+        cameras: Mapping[str, FrameDevice],
+        tactile: Mapping[str, FrameDevice],
+        *,
+        home: tuple[float, ...] = FR3_HOME,
+        control_hz: float = 30.0,
+        max_joint_step: float = 0.05,
+        frame_timeout_s: float = 2.0,
+    ) -> None:
+        for name, dev in cameras.items():
+            if dev.color_order != "RGB":
+                raise ValueError(f"camera {name!r}: expected an RGB device, got {dev.color_order}")
+        for name, dev in tactile.items():
+            if dev.color_order != "BGR":
+                raise ValueError(
+                    f"tactile {name!r}: expected a BGR device (DIGIT), got {dev.color_order}"
+                )
+        self.arm = arm
+        self.cameras = dict(cameras)
+        self.tactile = dict(tactile)
+        self.home = np.asarray(home, np.float64)
+        self.frame_timeout_s = frame_timeout_s
+        self.spec = fr3_spec(
+            {n: d.shape for n, d in self.cameras.items()},  # type: ignore[misc]
+            {n: d.shape for n, d in self.tactile.items()},  # type: ignore[misc]
+            control_hz=control_hz,
+            max_joint_step=max_joint_step,
+        )
+        opened: list[Any] = []
+        try:
+            for dev in (*self.cameras.values(), *self.tactile.values()):
+                dev.connect()
+                opened.append(dev)
+            arm.connect()
+        except BaseException:
+            for dev in opened:
+                dev.disconnect()
+            raise
+
+    @classmethod
+    def from_config(cls, config: FR3StationConfig) -> FR3Station:
+        """Build the devices of ``config`` (the hardware, or fakes with ``fake: true``)."""
+        cameras: dict[str, FrameDevice]
+        tactile: dict[str, FrameDevice]
+        arm: Arm
+        h, w = config.camera_height, config.camera_width
+        if config.fake:
+            from .digit import DIGIT_STREAMS
+            from .fakes import FakeArm, FakeDigit, FakeRealSense
+
+            digit_shape = DIGIT_STREAMS[config.digit_resolution][0]
+            cameras = {
+                n: FakeRealSense(
+                    np.full((1, h, w, 3), 128, np.uint8), fps=config.camera_fps, serial=f"fake-{n}"
+                )
+                for n in config.cameras
+            }
+            tactile = {
+                n: FakeDigit(
+                    np.full((1, *digit_shape), 128, np.uint8),
+                    fps=config.digit_fps,
+                    serial=f"fake-{n}",
+                )
+                for n in config.digits
+            }
+            arm = FakeArm(config.home)
+        else:
+            from .digit import Digit
+            from .franka import FrankaArm
+            from .realsense import RealSenseCamera
+
+            cameras = {
+                n: RealSenseCamera(s, w, h, config.camera_fps, name=n)
+                for n, s in config.cameras.items()
+            }
+            tactile = {
+                n: Digit(
+                    s,
+                    resolution=config.digit_resolution,
+                    fps=config.digit_fps,
+                    led_intensity=config.led_intensity,
+                    name=n,
+                )
+                for n, s in config.digits.items()
+            }
+            arm = FrankaArm(config.host, realtime=config.realtime)
+        return cls(
+            arm,
+            cameras,
+            tactile,
+            home=tuple(config.home),
+            control_hz=config.control_hz,
+            max_joint_step=config.max_joint_step,
+            frame_timeout_s=config.frame_timeout_s,
+        )
+
+    # ------------------------------------------------------------------ Station
+    def observe(self) -> Observation:
+        """The newest frame of every device and the arm state, each with its host time."""
+        obs: dict[str, Any] = {}
+        for prefix, stream, devices in (
+            (CAMERA_PREFIX, "images.", self.cameras),
+            (TACTILE_PREFIX, "tactile.", self.tactile),
+        ):
+            for name, dev in devices.items():
+                frame = dev.read_latest(self.frame_timeout_s)
+                obs[prefix + name] = frame.image
+                obs[timestamp_key(stream + name)] = frame.host_ns
+        q = self.arm.joint_positions()
+        obs[timestamp_key("state")] = time.monotonic_ns()
+        obs[STATE_KEY] = np.concatenate([q, [self.arm.gripper_width()]]).astype(np.float32)
+        obs[GRIPPER_CLOSED_KEY] = bool(self.arm.gripper_closed())
+        return obs
+
+    def reset(self) -> Observation:
+        """Open the gripper, move to :attr:`home`, and return the first observation."""
+        self.arm.set_gripper(False)
+        self.arm.move_to(self.home)
+        return self.observe()
+
+    def apply(self, action: np.ndarray) -> None:
+        """Send one absolute ``(8,)`` action: 7 joint targets (clipped to the FR3 limits) and
+        the gripper command. A non-finite action is refused (the station holds)."""
+        a = np.asarray(action, np.float64)
+        if a.shape != (self.spec.action_dim,):
+            raise ValueError(
+                f"FR3Station.apply: expected shape ({self.spec.action_dim},), got {a.shape}"
+            )
+        if not np.isfinite(a).all():
+            self.hold()
+            raise ValueError(f"FR3Station.apply: non-finite action {a.tolist()} (holding)")
+        self.arm.track(np.clip(a[:7], FR3_Q_MIN, FR3_Q_MAX))
+        self.arm.set_gripper(bool(a[7] >= GRIPPER_CLOSE_THRESHOLD))
+
+    def hold(self) -> None:
+        self.arm.hold()
+
+    def close(self) -> None:
+        """Hold the arm and release every device (each attempted even if one fails)."""
+        errors: list[BaseException] = []
+        try:
+            self.arm.hold()
+        except Exception as err:
+            errors.append(err)
+        for dev in (*self.cameras.values(), *self.tactile.values()):
+            try:
+                dev.disconnect()
+            except Exception as err:
+                errors.append(err)
+        try:
+            self.arm.close()
+        except Exception as err:
+            errors.append(err)
+        if errors:
+            raise DeviceError(f"FR3Station.close: {len(errors)} device(s) failed: {errors}")
+
+    def __enter__(self) -> FR3Station:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
