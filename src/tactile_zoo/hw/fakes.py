@@ -172,8 +172,9 @@ class FakeRealSense(_FakeStream):
 
 def write_realsense_recording(path: str | Path, frames: np.ndarray, *, fps: int = 30) -> Path:
     """Record ``frames`` (uint8 ``(N, H, W, 3)`` RGB) as a RealSense colour stream in a ``.db3``
-    file, through pyrealsense2's software device and recorder; device timestamps are
-    ``1000 + i * 1000 / fps`` ms. Returns the path."""
+    file, through pyrealsense2's software device and recorder, paced at ``fps`` (it takes
+    ``N / fps`` seconds); device timestamps are ``1000 + i * 1000 / fps`` ms. Returns the
+    path."""
     rs = import_sdk("pyrealsense2", "write_realsense_recording")
     path = Path(path)
     if path.suffix != ".db3":
@@ -202,6 +203,7 @@ def write_realsense_recording(path: str | Path, frames: np.ndarray, *, fps: int 
     queue = rs.frame_queue(len(frames) + 1)
     sensor.open(profile)
     sensor.start(queue)
+    t0 = time.monotonic()
     try:
         for i, image in enumerate(frames):
             frame = rs.software_video_frame()
@@ -211,6 +213,9 @@ def write_realsense_recording(path: str | Path, frames: np.ndarray, *, fps: int 
             frame.domain = rs.timestamp_domain.hardware_clock
             frame.frame_number = i
             frame.profile = profile.as_video_stream_profile()
+            # The recorder stamps frames with the host clock: pace them so that a real-time
+            # playback streams at fps.
+            time.sleep(max(0.0, t0 + i / fps - time.monotonic()))
             sensor.on_video_frame(frame)
             queue.wait_for_frame(1000)  # the recorder has written it once the queue has it
     finally:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -264,8 +265,16 @@ class FrankaArm:
                 return
             self._motion.set_torque(tau)
 
-    def move_to(self, q: np.ndarray, *, speed_factor: float | None = None) -> None:
-        """Move to ``q`` (rad) with a joint motion and return when there (blocking)."""
+    def move_to(
+        self,
+        q: np.ndarray,
+        *,
+        speed_factor: float | None = None,
+        settle_tol: float = 0.005,
+        settle_s: float = 3.0,
+    ) -> None:
+        """Move to ``q`` (rad) with a joint motion and return when there (blocking): the
+        joints within ``settle_tol`` rad of ``q``, or ``settle_s`` after the motion ended."""
         q = np.clip(_vec7(q, f"{self.name} move_to"), FR3_Q_MIN, FR3_Q_MAX)
         with self._lock:
             robot = self._require()
@@ -274,6 +283,11 @@ class FrankaArm:
                 q.tolist(), relative_dynamics_factor=speed_factor or self.speed_factor
             )
             self._call("move_to", lambda: robot.move(motion, asynchronous=False))
+        # The motion ends at the commanded target; wait for the measured joints to settle there
+        # (a real FR3 already is; a simulated one may still be catching up).
+        deadline = time.monotonic() + settle_s
+        while np.abs(self.joint_positions() - q).max() > settle_tol and time.monotonic() < deadline:
+            time.sleep(0.02)
 
     def hold(self) -> None:
         """Keep the current configuration: impedance tracking of the measured ``q``."""

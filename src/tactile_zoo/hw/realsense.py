@@ -48,8 +48,8 @@ class RealSenseCamera(FrameDevice):
             ``playback``.
         width, height, fps: The colour stream (a D405 gives colour from its stereo module: use
             a mode it lists, e.g. 640x480 @ 30).
-        playback: A ``.db3`` recording to stream instead of a camera (played as fast as it is
-            read, once: after its last frame ``read`` times out).
+        playback: A ``.db3`` recording to stream instead of a camera (at the recorded pace,
+            once: after its last frame ``read`` times out).
         name: Name in logs and errors (default the serial or the file name).
         timeout_s: A live camera that delivers no frame for this long stops the reader with a
             :class:`~tactile_zoo.hw.device.DeviceReadError` (unplugged).
@@ -105,12 +105,9 @@ class RealSenseCamera(FrameDevice):
                 "on this device (or it is busy)"
             )
         try:
-            profile = pipeline.start(config)
+            pipeline.start(config)
         except RuntimeError as err:
             raise DeviceError(f"{self.name}: cannot start the stream: {err}") from err
-        if self.playback is not None:
-            # Frame by frame rather than at the recorded pace: a test reads every frame.
-            profile.get_device().as_playback().set_real_time(False)
         self._pipeline = pipeline
 
     def _grab(self) -> tuple[np.ndarray, float | None]:
