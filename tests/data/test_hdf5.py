@@ -259,3 +259,49 @@ def test_stream_lengths_and_required_parts_are_checked(tmp_path: Path, mutate, m
         mutate(f)
     with pytest.raises(EpisodeFileError, match=match):
         read_episode_info(path)
+
+
+def test_an_interrupted_recording_is_kept_flagged_and_never_read_as_an_episode(
+    tmp_path: Path,
+) -> None:
+    ep = _episode(t=4)
+    write_episode(episode_path(tmp_path, 0), ep)
+    target = episode_path(tmp_path, 1)
+
+    def step(t: int) -> dict[str, object]:
+        return {
+            "images": {n: v[t] for n, v in ep.images.items()},
+            "tactile": {n: v[t] for n, v in ep.tactile.items()},
+            "qpos": ep.qpos[t],
+            "gripper_closed": bool(ep.gripper_closed[t]),
+            "action": ep.action[t],
+        }
+
+    # An exception inside the block used to discard the file; keep_partial() keeps it.
+    with pytest.raises(RuntimeError, match="unplugged"), EpisodeWriter(target) as writer:
+        for t in range(3):
+            writer.append(**step(t))  # type: ignore[arg-type]
+        kept = writer.keep_partial("RuntimeError: unplugged")
+        raise RuntimeError("unplugged")
+    assert kept == writer.partial_path == tmp_path / "episode_000001.hdf5.partial"
+    assert kept.is_file() and not target.exists()
+    with h5py.File(kept, "r") as f:
+        assert (
+            bool(f.attrs["interrupted"]) and f.attrs["interrupted_by"] == "RuntimeError: unplugged"
+        )
+        assert int(f.attrs["num_frames"]) == 3 and f["action"].shape == (3, 7)
+    assert list_episodes(tmp_path) == [episode_path(tmp_path, 0)]
+    assert len(EpisodeDataset(tmp_path)) == len(ep)  # the folder dataset skips it
+    with pytest.raises(EpisodeFileError, match="interrupted recording"):
+        EpisodeDataset([kept])
+    # Renamed to look complete, the flag still gives it away.
+    renamed = tmp_path / "renamed.hdf5"
+    kept.rename(renamed)
+    with pytest.raises(EpisodeFileError, match=r"interrupted recording \(RuntimeError: unplugged"):
+        read_episode_info(renamed)
+    with pytest.raises(EpisodeFileError, match="interrupted"):
+        read_episode(renamed)
+    # Nothing appended: nothing kept.
+    empty = EpisodeWriter(episode_path(tmp_path, 2))
+    assert empty.keep_partial("Ctrl-C") is None
+    assert not empty.partial_path.exists()

@@ -26,9 +26,15 @@ from ..constants import (
     H5_IMAGES_GROUP,
     H5_QPOS_KEY,
     H5_TACTILE_GROUP,
+    PARTIAL_SUFFIX,
 )
 from ..protocols import ColorOrder
 from .episode import Episode
+
+#: Root attribute of a recording kept after an interruption (``EpisodeWriter.keep_partial``).
+INTERRUPTED_ATTR = "interrupted"
+#: Root attribute saying what interrupted it.
+INTERRUPTED_BY_ATTR = "interrupted_by"
 
 
 @dataclass(frozen=True)
@@ -164,6 +170,13 @@ def _check_shape(ds: Any, key: str, path: Path, ndim: int, t: int | None, what: 
 
 
 def _info(f: h5py.File, path: Path) -> EpisodeInfo:
+    if bool(f.attrs.get(INTERRUPTED_ATTR, False)) or path.name.endswith(PARTIAL_SUFFIX):
+        reason = f.attrs.get(INTERRUPTED_BY_ATTR, "the recording did not finish")
+        raise EpisodeFileError(
+            path,
+            f"an interrupted recording ({reason}), not a complete episode; it was kept for "
+            "inspection only",
+        )
     version = int(f.attrs.get("format_version", 0))
     if not 1 <= version <= EPISODE_FORMAT_VERSION:
         raise EpisodeFileError(

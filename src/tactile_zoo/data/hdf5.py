@@ -22,7 +22,11 @@ a recorder writing four frames per 33 ms control step; ``"lzf"`` writes faster s
 little on sensor-noisy frames). ``docs/data.md`` lists measured bytes per frame.
 
 A file is written under ``<name>.partial`` and renamed when complete, so a file with the
-``.hdf5`` suffix is always a finished episode. A file that is truncated, corrupt or not in this
+``.hdf5`` suffix is always a finished episode. A recording cut short (Ctrl-C, a device error)
+can be kept for inspection with :meth:`EpisodeWriter.keep_partial`: it stays
+``<name>.hdf5.partial`` with the root attributes ``interrupted = True`` and
+``interrupted_by`` (the reason); :func:`list_episodes` never lists it and the readers refuse it
+(:class:`EpisodeFileError`), even when renamed. A file that is truncated, corrupt or not in this
 layout raises :class:`EpisodeFileError` naming the file (and the dataset inside it) when its
 metadata is read, i.e. when a dataset is built on it; ``tactile-zoo check-data DIR``
 (:mod:`tactile_zoo.data.check`) reads every frame of a folder before a training run.
@@ -55,6 +59,8 @@ from .episode import Episode
 
 # Reading lives in its own module; its names are importable from here as before.
 from .episode_reader import (
+    INTERRUPTED_ATTR,
+    INTERRUPTED_BY_ATTR,
     EpisodeFileError,
     EpisodeInfo,
     episode_read_errors,
@@ -245,7 +251,8 @@ class EpisodeWriter:
     The streams are created at the first :meth:`append` from the arrays it receives; later steps
     must bring the same cameras, sensors and shapes. The file lives under ``<path>.partial``
     until :meth:`close` renames it, so an interrupted recording never looks like an episode;
-    leaving a ``with`` block through an exception discards it.
+    leaving a ``with`` block through an exception discards it, unless :meth:`keep_partial` was
+    called first (a recorder keeps what it got, flagged as interrupted).
 
     Example::
 
@@ -280,6 +287,7 @@ class EpisodeWriter:
         self._file: h5py.File | None = h5py.File(self._partial, "w", track_order=True)
         self._streams: dict[str, h5py.Dataset] = {}
         self._length = 0
+        self._kept = False
 
     def __len__(self) -> int:
         return self._length
@@ -411,8 +419,44 @@ class EpisodeWriter:
         logger.debug("recorded episode of %d steps to %s", self._length, self.path)
         return self.path
 
+    @property
+    def partial_path(self) -> Path:
+        """Where the file lives until :meth:`close` (``<path>.partial``)."""
+        return self._partial
+
+    def keep_partial(self, reason: str) -> Path | None:
+        """Stop writing and keep what was appended as ``<path>.partial``, flagged as interrupted.
+
+        The root attributes ``interrupted = True``, ``interrupted_by = reason`` and
+        ``num_frames`` are written and the file is flushed and closed; it is never renamed to
+        ``.hdf5``, so :func:`list_episodes` skips it and the readers refuse it. Returns the
+        partial file, or ``None`` when nothing was appended (the empty file is removed) or the
+        writer was already closed.
+        """
+        if self._file is None:
+            return None
+        if self._length == 0:
+            self.abort()
+            return None
+        f = self._file
+        try:
+            f.attrs["num_frames"] = self._length
+            f.attrs[INTERRUPTED_ATTR] = True
+            f.attrs[INTERRUPTED_BY_ATTR] = str(reason)
+            f.flush()
+        finally:
+            f.close()
+            self._file = None
+            self._kept = True
+        logger.warning(
+            "kept interrupted episode %s (%d steps): %s", self._partial, self._length, reason
+        )
+        return self._partial
+
     def abort(self) -> None:
-        """Discard the partial file."""
+        """Discard the partial file (not one kept by :meth:`keep_partial`)."""
+        if self._kept:
+            return
         if self._file is not None:
             self._file.close()
             self._file = None
@@ -424,6 +468,8 @@ class EpisodeWriter:
 
 
 __all__ = [
+    "INTERRUPTED_ATTR",
+    "INTERRUPTED_BY_ATTR",
     "EpisodeFileError",
     "EpisodeInfo",
     "EpisodeWriter",

@@ -1,9 +1,14 @@
 """Rollouts on any :class:`Station` (robot, simulator, fake): recording and running policies.
 
 This package knows nothing of real devices or simulators; :mod:`tactile_zoo.hw` and
-:mod:`tactile_zoo.sim` implement :class:`Station`.
+:mod:`tactile_zoo.sim` implement :class:`Station`. :class:`Recorder` records demonstrations,
+:class:`FakeStation` serves arrays for tests and demos, :mod:`.clock` paces loops on an
+injectable clock, :mod:`.sync` matches streams by host timestamp.
 """
 
+from .clock import Clock, FakeClock, MonotonicClock, RateLimiter
+from .fake import FakeDeviceError, FakeStation, fake_spec
+from .recorder import ActionSource, EpisodeRecord, Recorder
 from .station import (
     TIMESTAMP_PREFIX,
     Observation,
@@ -12,12 +17,27 @@ from .station import (
     check_observation,
     timestamp_key,
 )
+from .sync import nearest_frame, nearest_index, stream_ages, synchronize
 
 __all__ = [
     "TIMESTAMP_PREFIX",
+    "ActionSource",
+    "Clock",
+    "EpisodeRecord",
+    "FakeClock",
+    "FakeDeviceError",
+    "FakeStation",
+    "MonotonicClock",
     "Observation",
+    "RateLimiter",
+    "Recorder",
     "Station",
     "StationSpec",
     "check_observation",
+    "fake_spec",
+    "nearest_frame",
+    "nearest_index",
+    "stream_ages",
+    "synchronize",
     "timestamp_key",
 ]

@@ -1,0 +1,316 @@
+"""Recording demonstrations from any :class:`Station` at a fixed rate, crash-safe.
+
+:class:`Recorder` steps a station with an :class:`ActionSource` (teleoperation, a scripted
+expert, a policy) and writes one episode file per demonstration through
+:class:`~tactile_zoo.data.EpisodeWriter` (layout in :mod:`tactile_zoo.data.hdf5`). One control
+step::
+
+    tick = rate.wait()                       # fixed rate, no drift, no bursts after an overrun
+    obs  = station.observe()                 # raw frames + host timestamps
+    obs  = synchronize(obs, spec, now)       # buffered streams: frame nearest the step time
+    ages = stream_ages(obs, spec, now)       # s, per stream
+    action = source(obs); station.apply(action)
+    write the step unless a stream is older than max_age_s and drop_stale is set
+
+A finished episode is a closed ``episode_XXXXXX.hdf5``. An episode cut short by a device error
+(any exception from the station or the source), Ctrl-C or any other failure is kept as
+``episode_XXXXXX.hdf5.partial``, flagged ``interrupted`` with the reason
+(:meth:`EpisodeWriter.keep_partial`), which dataset readers refuse; the station is asked to
+hold. A device error ends the episode (the returned record says why); ``KeyboardInterrupt``
+and errors of the recorder itself are re-raised after the partial file is kept.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from ..constants import (
+    CAMERA_PREFIX,
+    EPISODE_SUFFIX,
+    GRIPPER_CLOSED_KEY,
+    PARTIAL_SUFFIX,
+    STATE_KEY,
+    TACTILE_PREFIX,
+)
+from ..data.hdf5 import Compression, EpisodeWriter, episode_path
+from ..validation import check_positive_int
+from .clock import Clock, MonotonicClock, RateLimiter, positive_float
+from .station import Observation, Station, StationSpec, check_observation
+from .sync import stream_ages, synchronize
+
+logger = logging.getLogger(__name__)
+
+_EPISODE_NAME = re.compile(
+    r"episode_(\d+)" + re.escape(EPISODE_SUFFIX) + f"({re.escape(PARTIAL_SUFFIX)})?$"
+)
+
+
+@runtime_checkable
+class ActionSource(Protocol):
+    """Where a recorder's actions come from: teleoperation, a scripted expert, a policy.
+
+    ``reset(obs)`` starts an episode with the station's first observation; ``source(obs)``
+    returns the absolute ``(action_dim,)`` target for this step, in
+    :attr:`StationSpec.action_names` order. A source may end an episode early through a
+    ``done`` attribute: a bool, or a method returning one, read after every step.
+    """
+
+    def reset(self, obs: Observation) -> None: ...
+
+    def __call__(self, obs: Observation) -> np.ndarray: ...
+
+
+@dataclass
+class EpisodeRecord:
+    """What :meth:`Recorder.record_episode` did.
+
+    Attributes:
+        path: The finished ``.hdf5`` file, the kept ``.hdf5.partial`` file of an interrupted
+            episode, or ``None`` when no step was written.
+        complete: Whether the episode finished and is a readable episode file.
+        num_steps: Control steps stepped (written or dropped).
+        flagged_steps: Steps (0-based) at which some stream was older than ``max_age_s``.
+        dropped_steps: Flagged steps that were not written (``drop_stale``).
+        ages: Stream name -> ``(num_steps,)`` age in s of its reading at each step (the time
+            ``observe()`` returned minus the stream's host timestamp).
+        interrupted_by: Why the episode ended early (the exception), ``None`` if it did not.
+        num_written: Steps written to the file.
+    """
+
+    path: Path | None
+    complete: bool
+    num_steps: int
+    flagged_steps: list[int] = field(default_factory=list)
+    dropped_steps: list[int] = field(default_factory=list)
+    ages: dict[str, np.ndarray] = field(default_factory=dict)
+    interrupted_by: str | None = None
+    num_written: int = 0
+
+    def max_age(self) -> dict[str, float]:
+        """Stream -> its largest age in s over the episode (``nan`` for an empty episode)."""
+        return {s: float(a.max()) if a.size else float("nan") for s, a in self.ages.items()}
+
+
+class _DeviceFailure(Exception):
+    """An exception from the station or the action source, carried out of the step loop."""
+
+    def __init__(self, where: str, err: Exception) -> None:
+        super().__init__(f"{where}: {type(err).__name__}: {err}")
+        self.err = err
+
+
+def _device(where: str, fn: Any, *args: Any) -> Any:
+    try:
+        return fn(*args)
+    except Exception as err:  # a device error, whatever the adapter raises
+        raise _DeviceFailure(where, err) from err
+
+
+def _is_done(source: object) -> bool:
+    done = getattr(source, "done", False)
+    return bool(done() if callable(done) else done)
+
+
+class Recorder:
+    """Record episodes from ``station`` into the folder ``root`` (see the module docstring).
+
+    Args:
+        station: The robot, simulator or fake.
+        root: Episode folder (created if missing).
+        task: Task name stored in each file.
+        fps: Recording and stepping rate in Hz; default ``station.spec.control_hz``.
+        max_age_s: A step is flagged when a stream's reading is older than this (s).
+        drop_stale: Leave flagged steps out of the file (they are still stepped and reported).
+        sensor_serials: Tactile sensor -> serial, stored in each file; default
+            ``station.spec.extras["sensor_serials"]`` when present.
+        compression: ``"gzip"`` (default, level 1), ``"lzf"`` or ``None``.
+        clock: Time source; default the station's ``clock`` attribute if it has one (fakes and
+            simulators), else the host's monotonic clock (the clock of the stream timestamps).
+    """
+
+    def __init__(
+        self,
+        station: Station,
+        root: str | Path,
+        *,
+        task: str = "",
+        fps: float | None = None,
+        max_age_s: float = 0.1,
+        drop_stale: bool = True,
+        sensor_serials: Mapping[str, str] | None = None,
+        compression: Compression = "gzip",
+        clock: Clock | None = None,
+    ) -> None:
+        spec = getattr(station, "spec", None)
+        if not isinstance(spec, StationSpec):
+            raise TypeError(
+                f"station: expected a Station with a StationSpec `spec`, got "
+                f"{type(station).__name__} with spec {type(spec).__name__}"
+            )
+        if compression not in ("gzip", "lzf", None):
+            raise ValueError(f"compression must be 'gzip', 'lzf' or None, got {compression!r}")
+        self.station = station
+        self.spec = spec
+        self.root = Path(root)
+        self.task = str(task)
+        self.fps = positive_float(spec.control_hz if fps is None else fps, "Recorder: fps")
+        self.max_age_s = positive_float(max_age_s, "Recorder: max_age_s")
+        self.drop_stale = bool(drop_stale)
+        serials = (
+            sensor_serials if sensor_serials is not None else spec.extras.get("sensor_serials")
+        )
+        self.sensor_serials = {str(k): str(v) for k, v in (serials or {}).items()}
+        self.compression = compression
+        self.clock: Clock = clock or getattr(station, "clock", None) or MonotonicClock()
+
+    def next_index(self) -> int:
+        """One past the highest episode index in :attr:`root`, partial files included."""
+        if not self.root.is_dir():
+            return 0
+        found = [int(m.group(1)) for p in self.root.iterdir() if (m := _EPISODE_NAME.match(p.name))]
+        return max(found, default=-1) + 1
+
+    def _safe_hold(self) -> None:
+        try:
+            self.station.hold()
+        except Exception:
+            logger.exception("station.hold() failed after an interrupted recording")
+
+    def record_episode(
+        self, source: ActionSource, num_steps: int, *, index: int | None = None
+    ) -> EpisodeRecord:
+        """Reset the station, then record up to ``num_steps`` control steps as one episode.
+
+        Args:
+            source: Gives the action of each step (see :class:`ActionSource`).
+            num_steps: Steps to record; fewer when ``source.done`` turns true.
+            index: Episode index (file ``episode_<index>.hdf5``); default :meth:`next_index`.
+
+        Returns:
+            An :class:`EpisodeRecord`; ``complete`` is false when a device error (an exception
+            from the station or the source) interrupted it.
+
+        Raises:
+            FileExistsError: the episode file (or its partial file) exists.
+            KeyboardInterrupt: re-raised after keeping the partial file and holding.
+        """
+        check_positive_int(num_steps, "record_episode: num_steps")
+        index = self.next_index() if index is None else index
+        path = episode_path(self.root, index)
+        partial = path.with_name(path.name + PARTIAL_SUFFIX)
+        for p in (path, partial):
+            if p.exists():
+                raise FileExistsError(f"{p} exists; record under another index or move it away")
+        spec = self.spec
+        writer = EpisodeWriter(
+            path,
+            fps=self.fps,
+            task=self.task,
+            sensor_serials=self.sensor_serials,
+            tactile_color_order=spec.tactile_color_order,  # type: ignore[arg-type]
+            compression=self.compression,
+        )
+        rate = RateLimiter(self.fps, self.clock)
+        ages: dict[str, list[float]] = {s: [] for s in spec.streams()}
+        record = EpisodeRecord(path=None, complete=False, num_steps=0)
+
+        def finish(reason: str | None) -> EpisodeRecord:
+            record.ages = {s: np.asarray(v, dtype=np.float64) for s, v in ages.items()}
+            record.num_written = len(writer)
+            record.interrupted_by = reason
+            if reason is None and len(writer) > 0:
+                record.path, record.complete = writer.close(), True
+            elif reason is None:
+                writer.abort()
+                record.interrupted_by = f"no step written (all {record.num_steps} were stale)"
+            else:
+                record.path = writer.keep_partial(reason)
+            if record.flagged_steps:
+                logger.warning(
+                    "%s: %d of %d steps had a stream older than %.3f s (%d dropped)",
+                    path.name,
+                    len(record.flagged_steps),
+                    record.num_steps,
+                    self.max_age_s,
+                    len(record.dropped_steps),
+                )
+            return record
+
+        try:
+            first = _device("station.reset()", self.station.reset)
+            _device("source.reset()", source.reset, first)
+            for step in range(num_steps):
+                rate.wait()
+                raw = _device("station.observe()", self.station.observe)
+                now = self.clock.now_ns()
+                obs = synchronize(raw, spec, now)
+                check_observation(obs, spec)
+                step_ages = stream_ages(obs, spec, now)
+                action = np.asarray(_device("source()", source, obs), dtype=np.float64)
+                if action.shape != (spec.action_dim,) or not np.isfinite(action).all():
+                    raise _DeviceFailure(
+                        "source()",
+                        ValueError(
+                            f"expected a finite ({spec.action_dim},) action, got "
+                            f"shape {action.shape}: {action}"
+                        ),
+                    )
+                _device("station.apply()", self.station.apply, action)
+                record.num_steps += 1
+                for s, age in step_ages.items():
+                    ages[s].append(age)
+                stale = max(step_ages.values()) > self.max_age_s
+                if stale:
+                    record.flagged_steps.append(step)
+                if stale and self.drop_stale:
+                    record.dropped_steps.append(step)
+                else:
+                    self._append(writer, obs, action)
+                if _is_done(source):
+                    break
+        except _DeviceFailure as failure:
+            logger.error("recording of %s interrupted: %s", path.name, failure)
+            self._safe_hold()
+            return finish(str(failure))
+        except BaseException as err:
+            self._safe_hold()
+            finish(f"{type(err).__name__}: {err}".rstrip(": "))
+            raise
+        return finish(None)
+
+    def _append(self, writer: EpisodeWriter, obs: Observation, action: np.ndarray) -> None:
+        spec = self.spec
+        writer.append(
+            images={c: np.asarray(obs[CAMERA_PREFIX + c]) for c in spec.cameras},
+            tactile={s: np.asarray(obs[TACTILE_PREFIX + s]) for s in spec.tactile},
+            qpos=np.asarray(obs[STATE_KEY], dtype=np.float32),
+            gripper_closed=bool(np.asarray(obs[GRIPPER_CLOSED_KEY]).reshape(())),
+            action=action,
+        )
+
+    def record_episodes(
+        self, source: ActionSource, num_episodes: int, num_steps: int
+    ) -> list[EpisodeRecord]:
+        """Record ``num_episodes`` episodes of up to ``num_steps`` steps in turn, with a
+        progress bar on a terminal; stops after an interrupted episode (the device failed)."""
+        check_positive_int(num_episodes, "record_episodes: num_episodes")
+        records: list[EpisodeRecord] = []
+        bar = tqdm(range(num_episodes), desc="episodes", unit="ep", disable=not sys.stderr.isatty())
+        for _ in bar:
+            rec = self.record_episode(source, num_steps)
+            records.append(rec)
+            bar.set_postfix(flagged=len(rec.flagged_steps), dropped=len(rec.dropped_steps))
+            if not rec.complete:
+                logger.error("stopping after an interrupted episode: %s", rec.interrupted_by)
+                break
+        bar.close()
+        return records
