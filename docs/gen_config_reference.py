@@ -48,6 +48,12 @@ CONFIG_CLASSES: tuple[str, ...] = (
     "tactile_zoo.fusion.clip:CLIPFusionConfig",
     # ---- synthetic data ----
     "tactile_zoo.data.synthetic:SyntheticScene",
+    # ---- hardware (tactile-zoo record / run-policy CONFIG) ----
+    "tactile_zoo.hw.commands:RecordConfig",
+    "tactile_zoo.hw.commands:RunPolicyConfig",
+    "tactile_zoo.hw.commands:LeaderConfig",
+    "tactile_zoo.hw.station:FR3StationConfig",
+    "tactile_zoo.hw.teleop:TeleopConfig",
 )
 
 DOCS_DIR = Path(__file__).resolve().parent

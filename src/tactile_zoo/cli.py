@@ -286,6 +286,79 @@ def _import_lerobot_parser(command: Any) -> None:
     p.set_defaults(func=cmd_import_lerobot)
 
 
+def cmd_devices(_: argparse.Namespace) -> int:
+    from .hw.commands import device_report
+
+    _write("\n".join(device_report()) + "\n")
+    return 0
+
+
+def _hw_config(args: argparse.Namespace, cls_name: str) -> Any:
+    from .hw import commands
+    from .training.config import read_mapping_file
+
+    values = read_mapping_file(args.config, what=f"{args.command} config")
+    return commands.load_config(getattr(commands, cls_name), values, args.set or (), args.config)
+
+
+def _hw_error(err: Exception) -> int:
+    sys.stderr.write(f"tactile-zoo: error: {err}\n")
+    return 2
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from .hw import DeviceError
+    from .hw.commands import record
+
+    try:
+        records = record(_hw_config(args, "RecordConfig"))
+    except (DeviceError, ImportError) as err:  # no device / no SDK: a message, no traceback
+        return _hw_error(err)
+    for r in records:
+        state = "complete" if r.complete else f"INTERRUPTED ({r.interrupted_by}), kept as partial"
+        _write(
+            f"{r.path}: {r.num_written}/{r.num_steps} steps written, "
+            f"{len(r.flagged_steps)} flagged, {len(r.dropped_steps)} dropped, {state}\n"
+        )
+    return 0 if records and all(r.complete for r in records) else 1
+
+
+def cmd_run_policy(args: argparse.Namespace) -> int:
+    from .hw import DeviceError
+    from .hw.commands import run_policy
+
+    try:
+        log = run_policy(_hw_config(args, "RunPolicyConfig"))
+    except (DeviceError, ImportError) as err:
+        return _hw_error(err)
+    summary = getattr(log, "summary", None)
+    _write((summary() if callable(summary) else repr(log)) + "\n")
+    return 0
+
+
+def _hw_parsers(command: Any) -> None:
+    command(
+        "devices", "list connected DIGIT sensors and RealSense cameras (serials for a config)"
+    ).set_defaults(func=cmd_devices)
+    for name, help, func in (
+        (
+            "record",
+            "record demonstrations on the FR3 station (teleoperation) into episode files",
+            cmd_record,
+        ),
+        ("run-policy", "run an exported ACT policy on the FR3 station", cmd_run_policy),
+    ):
+        p = command(name, help)
+        p.add_argument("config", help="a .yaml/.yml/.json file (docs/hardware.md)")
+        p.add_argument(
+            "--set",
+            action="append",
+            metavar="KEY=VALUE",
+            help="override a dotted config key, e.g. --set station.fake=true --set steps=30",
+        )
+        p.set_defaults(func=func)
+
+
 #: Exit status after Ctrl-C (128 + SIGINT), as shells report it.
 EXIT_INTERRUPTED = 130
 
@@ -362,6 +435,7 @@ def make_parser() -> argparse.ArgumentParser:
     )
     check.set_defaults(func=cmd_check_data)
     _import_lerobot_parser(command)
+    _hw_parsers(command)
     # Last, so that it lists every command the parser has.
     parser.description = "Touch for robot-learning policies.\n\n" + textwrap.fill(
         "commands: " + ", ".join(sub.choices), 78, break_on_hyphens=False

@@ -208,6 +208,7 @@ class BilateralTeleop:
             return self
         self._stop.clear()
         self._error = None
+        self.stats = TeleopStats()
         self._thread = threading.Thread(target=self._loop, name="tactile_zoo teleop", daemon=True)
         self._thread.start()
         return self
@@ -247,6 +248,10 @@ class BilateralTeleop:
 
     # The ActionSource protocol of the rollout Recorder: reset(obs), __call__(obs) -> action.
     def reset(self, obs: Any) -> None:
+        """Start an episode: stop a running loop, bring the leader to the follower's
+        configuration (so that the follower does not jump), start the loop."""
+        self.stop()
+        self.leader.move_to(self.follower.joint_positions())
         self.start()
 
     def __call__(self, obs: Any) -> np.ndarray:

@@ -1,0 +1,79 @@
+"""tactile-zoo devices / record / run-policy, on fake devices (no hardware)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tactile_zoo.cli import main
+from tactile_zoo.data import EpisodeDataset
+
+
+def test_devices_with_none_connected_says_so(capsys: pytest.CaptureFixture[str]) -> None:
+    from tactile_zoo.hw import list_digits, list_realsense
+
+    assert main(["devices"]) == 0
+    out = capsys.readouterr().out
+    # On a machine without sensors (CI) every kind says "none connected" (or why it cannot
+    # list); with sensors, their serials.
+    for kind, found in (("DIGIT", list_digits()), ("RealSense", list_realsense())):
+        line = next(x for x in out.splitlines() if x.startswith(kind + ":"))
+        assert ("none connected" in line) == (not found)
+
+
+def _record_config(tmp_path: Path) -> Path:
+    cfg = {
+        "station": {
+            "fake": True,
+            "camera_width": 32,
+            "camera_height": 24,
+            "cameras": {"front": ""},
+            "digits": {"left": "", "right": ""},
+        },
+        "output_dir": "episodes",
+        "task": "dry run",
+        "episodes": 2,
+        "steps": 4,
+        "source": "hold",
+        "max_age_s": 0.5,
+    }
+    path = tmp_path / "record.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def test_record_dry_run_writes_readable_episodes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = _record_config(tmp_path)
+    assert main(["record", str(path), "--set", "steps=3"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("complete") == 2
+    files = sorted((tmp_path / "episodes").glob("episode_*.hdf5"))  # relative to the config
+    assert len(files) == 2
+    ds = EpisodeDataset(files, chunk_size=2)
+    assert len(ds) == 6  # 2 episodes x 3 steps
+
+
+def test_record_config_errors_name_the_key(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = _record_config(tmp_path)
+    assert main(["record", str(path), "--set", "source=joystick"]) == 2
+    assert "source must be one of" in capsys.readouterr().err
+    assert main(["record", str(path), "--set", "station.colour=1"]) == 2
+    assert "colour" in capsys.readouterr().err
+    assert main(["record", str(path), "--set", "station.fake=false"]) == 2
+    assert "no serial for" in capsys.readouterr().err
+
+
+def test_record_teleop_without_a_leader_is_a_clean_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("franky", reason="franky-control (tactile-zoo[hw]) not installed")
+    path = _record_config(tmp_path)
+    code = main(["record", str(path), "--set", "source=teleop", "--set", "leader.host=127.0.0.254"])
+    assert code == 2
+    assert "cannot reach the robot" in capsys.readouterr().err
