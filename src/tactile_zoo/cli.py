@@ -354,7 +354,7 @@ def _hw_parsers(command: Any) -> None:
             "--set",
             action="append",
             metavar="KEY=VALUE",
-            help="override a dotted config key, e.g. --set station.fake=true --set steps=30",
+            help="override a dotted config key, e.g. --set station.fake_arm=true --set steps=30",
         )
         p.set_defaults(func=func)
 

@@ -26,7 +26,8 @@ def test_devices_with_none_connected_says_so(capsys: pytest.CaptureFixture[str])
 def _record_config(tmp_path: Path) -> Path:
     cfg = {
         "station": {
-            "fake": True,
+            "fake_sensors": True,
+            "fake_arm": True,
             "camera_width": 32,
             "camera_height": 24,
             "cameras": {"front": ""},
@@ -65,7 +66,7 @@ def test_record_config_errors_name_the_key(
     assert "source must be one of" in capsys.readouterr().err
     assert main(["record", str(path), "--set", "station.colour=1"]) == 2
     assert "colour" in capsys.readouterr().err
-    assert main(["record", str(path), "--set", "station.fake=false"]) == 2
+    assert main(["record", str(path), "--set", "station.fake_sensors=false"]) == 2
     assert "no serial for" in capsys.readouterr().err
 
 

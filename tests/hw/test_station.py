@@ -91,12 +91,12 @@ def test_an_unplugged_digit_interrupts_the_recording_and_keeps_it_partial(tmp_pa
 
 
 def test_from_config_builds_fakes_and_checks_serials() -> None:
-    cfg = FR3StationConfig(fake=True, camera_width=32, camera_height=24)
+    cfg = FR3StationConfig(fake_sensors=True, fake_arm=True, camera_width=32, camera_height=24)
     with FR3Station.from_config(cfg) as station:
         assert set(station.spec.cameras) == {"front", "wrist"}
         assert station.spec.tactile["left"] == (320, 240, 3)
         check_observation(station.observe(), station.spec)
     with pytest.raises(ValueError, match="no serial for"):
-        FR3StationConfig(fake=False)
+        FR3StationConfig(fake_sensors=False)
     with pytest.raises(ValueError, match="7 joint"):
-        FR3StationConfig(fake=True, home=(0.0,) * 6)
+        FR3StationConfig(fake_sensors=True, home=(0.0,) * 6)

@@ -5,7 +5,7 @@ overrides, unknown keys refused, relative paths against the config file's folder
 config::
 
     station: {digits: {left: D20001, right: D20002}, cameras: {front: "1234", wrist: "5678"},
-              host: 172.16.0.2}          # FR3StationConfig; fake: true for a dry run
+              host: 172.16.0.2}          # FR3StationConfig; fake_sensors/fake_arm: dry run
     output_dir: episodes/peg             # episode_XXXXXX.hdf5 files
     task: insert the peg
     episodes: 10

@@ -51,8 +51,11 @@ class FR3StationConfig:
         control_hz: Rate the station is stepped at.
         max_joint_step: Largest joint target change per control step (rad).
         frame_timeout_s: Longest wait for a device's first frame.
-        fake: Build :mod:`tactile_zoo.hw.fakes` devices (grey frames, an in-memory arm)
-            instead of the hardware: a dry run of a recording or rollout setup.
+        fake_sensors: Stream grey frames from :mod:`tactile_zoo.hw.fakes` devices instead of
+            the DIGITs and cameras (no serials needed).
+        fake_arm: Use an in-memory :class:`~tactile_zoo.hw.fakes.FakeArm` instead of the FR3
+            at ``host``. Both fakes: a dry run of a recording or rollout setup; fake sensors
+            with ``host`` a franky-sim address: a rehearsal with a simulated arm.
     """
 
     host: str = "172.16.0.2"
@@ -69,19 +72,20 @@ class FR3StationConfig:
     control_hz: float = 30.0
     max_joint_step: float = 0.05
     frame_timeout_s: float = 2.0
-    fake: bool = False
+    fake_sensors: bool = False
+    fake_arm: bool = False
 
     def __post_init__(self) -> None:
         if len(self.home) != 7:
             raise ValueError(f"FR3StationConfig.home: expected 7 joint positions, got {self.home}")
         if not self.digits and not self.cameras:
             raise ValueError("FR3StationConfig: expected at least one DIGIT or camera")
-        if not self.fake:
+        if not self.fake_sensors:
             unset = [n for n, s in {**self.digits, **self.cameras}.items() if not s]
             if unset:
                 raise ValueError(
                     f"FR3StationConfig: no serial for {unset} (`tactile-zoo devices` lists them;"
-                    " fake: true for a dry run)"
+                    " fake_sensors: true for a dry run)"
                 )
         if self.max_joint_step <= 0 or self.control_hz <= 0:
             raise ValueError("FR3StationConfig: max_joint_step and control_hz must be positive")
@@ -93,9 +97,11 @@ def fr3_spec(
     *,
     control_hz: float = 30.0,
     max_joint_step: float = 0.05,
+    sensor_serials: Mapping[str, str] | None = None,
 ) -> StationSpec:
     """The :class:`StationSpec` of an FR3 station with these streams (joint limits of the FR3,
-    gripper command in [0, 1])."""
+    gripper command in [0, 1]); ``sensor_serials`` (tactile name -> serial) go into
+    ``extras["sensor_serials"]``, which the recorder stores in each episode."""
     return StationSpec(
         cameras=dict(cameras),
         tactile=dict(tactile),
@@ -106,7 +112,10 @@ def fr3_spec(
         max_step=(*(max_joint_step,) * 7, 1.0),
         control_hz=control_hz,
         tactile_color_order="BGR",
-        extras={"gripper_max_width": GRIPPER_MAX_WIDTH},
+        extras={
+            "gripper_max_width": GRIPPER_MAX_WIDTH,
+            "sensor_serials": dict(sensor_serials or {}),
+        },
     )
 
 
@@ -154,6 +163,7 @@ class FR3Station:
             {n: d.shape for n, d in self.tactile.items()},  # type: ignore[misc]
             control_hz=control_hz,
             max_joint_step=max_joint_step,
+            sensor_serials={n: str(getattr(d, "serial", d.name)) for n, d in self.tactile.items()},
         )
         opened: list[Any] = []
         try:
@@ -168,14 +178,15 @@ class FR3Station:
 
     @classmethod
     def from_config(cls, config: FR3StationConfig) -> FR3Station:
-        """Build the devices of ``config`` (the hardware, or fakes with ``fake: true``)."""
+        """Build the devices of ``config`` (the hardware, or fakes: ``fake_sensors``,
+        ``fake_arm``)."""
         cameras: dict[str, FrameDevice]
         tactile: dict[str, FrameDevice]
         arm: Arm
         h, w = config.camera_height, config.camera_width
-        if config.fake:
+        if config.fake_sensors:
             from .digit import DIGIT_STREAMS
-            from .fakes import FakeArm, FakeDigit, FakeRealSense
+            from .fakes import FakeDigit, FakeRealSense
 
             digit_shape = DIGIT_STREAMS[config.digit_resolution][0]
             cameras = {
@@ -192,10 +203,8 @@ class FR3Station:
                 )
                 for n in config.digits
             }
-            arm = FakeArm(config.home)
         else:
             from .digit import Digit
-            from .franka import FrankaArm
             from .realsense import RealSenseCamera
 
             cameras = {
@@ -212,6 +221,13 @@ class FR3Station:
                 )
                 for n, s in config.digits.items()
             }
+        if config.fake_arm:
+            from .fakes import FakeArm
+
+            arm = FakeArm(config.home)
+        else:
+            from .franka import FrankaArm
+
             arm = FrankaArm(config.host, realtime=config.realtime)
         return cls(
             arm,
