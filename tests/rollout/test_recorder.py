@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import h5py
 import numpy as np
@@ -14,7 +15,7 @@ from tactile_zoo.rollout import FakeClock, FakeStation, Recorder, StationSpec
 from .conftest import Scripted
 
 
-def _frames(spec: StationSpec, t: int, seed: int = 1) -> dict[str, dict[str, np.ndarray]]:
+def _frames(spec: StationSpec, t: int, seed: int = 1) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     return {
         "images": {
@@ -50,7 +51,7 @@ def test_an_episode_holds_the_observed_frames_and_applied_actions(
     # Each stream's age is the time observe() took (stamped at the call, read on return).
     for ages in rec.ages.values():
         np.testing.assert_allclose(ages, 0.004, atol=1e-9)
-    ep = read_episode(rec.path)
+    ep = read_episode(rec.path)  # type: ignore[arg-type]
     assert (len(ep), ep.fps, ep.task, ep.sensor_serials) == (12, 30.0, "peg", {"left": "D1"})
     assert ep.tactile_color_order == spec.tactile_color_order
     # reset() served frame 0; the steps observe frames 1..12.
@@ -72,6 +73,7 @@ def test_stale_steps_are_flagged_and_dropped_or_kept(
         Scripted(spec), 8
     )
     assert rec.complete and rec.flagged_steps == [2, 4] == rec.dropped_steps
+    assert rec.path is not None
     assert rec.num_written == 6 and len(read_episode(rec.path)) == 6
     assert rec.max_age()["tactile.left"] == pytest.approx(0.2)
     kept = Recorder(
@@ -93,7 +95,8 @@ def test_a_source_ends_an_episode_early(
     rec = Recorder(FakeStation(spec, clock=clock), tmp_path).record_episode(
         Scripted(spec, stop_after=5), 50
     )
-    assert rec.complete and rec.num_steps == 5 == len(read_episode(rec.path))
+    assert rec.complete and rec.path is not None
+    assert rec.num_steps == 5 == len(read_episode(rec.path))
 
 
 def test_a_device_error_keeps_finished_episodes_and_marks_the_interrupted_one(

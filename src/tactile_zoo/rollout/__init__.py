@@ -1,7 +1,8 @@
 """Rollouts on any :class:`Station` (robot, simulator, fake): recording and running policies.
 
 This package knows nothing of real devices or simulators; :mod:`tactile_zoo.hw` and
-:mod:`tactile_zoo.sim` implement :class:`Station`. :class:`Recorder` records demonstrations,
+:mod:`tactile_zoo.sim` implement :class:`Station`. :class:`Recorder` records demonstrations, :class:`PolicyRunner`
+runs a trained policy,
 :class:`FakeStation` serves arrays for tests and demos, :mod:`.clock` paces loops on an
 injectable clock, :mod:`.sync` matches streams by host timestamp.
 """
@@ -9,6 +10,7 @@ injectable clock, :mod:`.sync` matches streams by host timestamp.
 from .clock import Clock, FakeClock, MonotonicClock, RateLimiter
 from .fake import FakeDeviceError, FakeStation, fake_spec
 from .recorder import ActionSource, EpisodeRecord, Recorder
+from .runner import PolicyRunner, RolloutLog, RolloutPolicy, StepLog
 from .station import (
     TIMESTAMP_PREFIX,
     Observation,
@@ -29,10 +31,14 @@ __all__ = [
     "FakeStation",
     "MonotonicClock",
     "Observation",
+    "PolicyRunner",
     "RateLimiter",
     "Recorder",
+    "RolloutLog",
+    "RolloutPolicy",
     "Station",
     "StationSpec",
+    "StepLog",
     "check_observation",
     "fake_spec",
     "nearest_frame",

@@ -1,0 +1,250 @@
+"""The policy runner: training preprocessing, absolute clamped targets, holds when unsafe."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import tactile_zoo as tz
+from tactile_zoo.act import ACTPolicy
+from tactile_zoo.act.preprocess import ObservationPreprocessor, PreprocessorConfig
+from tactile_zoo.data import EpisodeDataset
+from tactile_zoo.rollout import (
+    FakeClock,
+    FakeStation,
+    PolicyRunner,
+    Recorder,
+    StationSpec,
+    fake_spec,
+)
+from tactile_zoo.transforms import for_encoder
+
+from ..act.tiny import tiny_config
+from .conftest import Scripted
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+NUM_BG = 3
+
+
+@pytest.fixture()
+def policy_spec() -> StationSpec:
+    """Two joints and a gripper, a 24x32 camera and two 32x24 DIGIT-like sensors."""
+    return fake_spec(
+        {"wrist": (24, 32, 3)}, {"left": (32, 24, 3), "right": (32, 24, 3)}, num_joints=2
+    )
+
+
+def _policy(**config: Any) -> ACTPolicy:
+    obs = tz.build(
+        "resnet18",
+        cameras=("wrist",),
+        dim=32,
+        vision_pretrained=False,
+        encoder_kwargs={"img_size": (32, 32)},
+    )
+    return ACTPolicy(
+        tiny_config(**config),
+        obs,
+        action_dim=3,
+        state_dim=3,
+        preprocessor=PreprocessorConfig(num_background_frames=NUM_BG),
+    )
+
+
+def _frames(spec: StationSpec, t: int) -> dict[str, Any]:
+    rng = np.random.default_rng(3)
+    return {
+        "images": {
+            c: rng.integers(0, 256, (t, *s), dtype=np.uint8) for c, s in spec.cameras.items()
+        },
+        "tactile": {
+            n: rng.integers(0, 256, (t, *s), dtype=np.uint8) for n, s in spec.tactile.items()
+        },
+        "state": rng.uniform(-0.5, 0.5, (t, spec.state_dim)).astype(np.float32),
+    }
+
+
+class _Spy(ObservationPreprocessor):
+    """The policy's own preprocessor, remembering what it gave the model at each step."""
+
+    outputs: list[dict[str, torch.Tensor]]
+
+    def __call__(self, raw_obs: Any, *, device: Any = None) -> dict[str, torch.Tensor]:
+        out = super().__call__(raw_obs, device=device)
+        self.outputs.append(out)
+        return out
+
+
+def test_preprocessing_equals_the_dataset_on_the_recorded_episode(
+    policy_spec: StationSpec, tmp_path: Path
+) -> None:
+    steps = 6
+    frames = _frames(policy_spec, NUM_BG + steps + 1)
+    # Record the station's frames as a demonstration, then run the policy on the same frames.
+    Recorder(FakeStation(policy_spec, clock=FakeClock(), **frames), tmp_path).record_episode(
+        Scripted(policy_spec), NUM_BG + steps
+    )
+    policy = _policy()
+    spy = object.__new__(_Spy)
+    spy.__dict__.update(policy.preprocessor.__dict__, outputs=[])
+    policy.preprocessor = spy
+    log = PolicyRunner(policy, FakeStation(policy_spec, clock=FakeClock(), **frames)).run(steps)
+    assert log.held_reason is None and log.num_steps == steps == len(spy.outputs)
+    ds = EpisodeDataset(
+        tmp_path,
+        tactile_transform=functools.partial(
+            for_encoder,
+            policy.obs_encoder.tactile_encoder,  # type: ignore[arg-type]
+            num_background_frames=NUM_BG,
+        ),
+        chunk_size=policy.config.chunk_size,
+    )
+    for i, out in enumerate(spy.outputs):
+        # The recorder's step k holds the frame the runner sees at step k - NUM_BG: both
+        # skip the reset frame, and the runner's first NUM_BG observations are the blanks.
+        item = ds[(0, NUM_BG + i)]
+        assert set(out) == {k for k in item if k.startswith("observation.")}
+        for key, value in out.items():
+            assert value.shape == (1, *item[key].shape), key
+            torch.testing.assert_close(value[0], item[key], rtol=0, atol=1e-6, msg=key)
+
+
+def test_a_delta_policy_commands_absolute_targets(policy_spec: StationSpec) -> None:
+    policy = _policy(action_mode="delta")
+    # Deltas of at most a few std_floor (1e-2): the targets must sit next to the state.
+    policy.set_normalization(
+        {
+            "observation.state": {"mean": torch.zeros(3), "std": torch.ones(3)},
+            "action": {"mean": torch.zeros(3), "std": torch.full((3,), 1e-3)},
+        }
+    )
+    state = np.tile(np.array([1.0, -1.2, 0.5], np.float32), (20, 1))
+    station = FakeStation(policy_spec, clock=FakeClock(), state=state)
+    log = PolicyRunner(policy, station).run(5)
+    assert log.held_reason is None
+    raw = np.stack([s.raw_action for s in log.steps])  # type: ignore[misc]
+    np.testing.assert_allclose(raw[:, :2], state[:5, :2], atol=0.05)  # joints: state + delta
+    assert np.abs(raw[:, 2]).max() < 0.05  # the gripper command stays absolute
+    np.testing.assert_allclose(np.stack(station.applied)[:, :2], raw[:, :2], atol=1e-12)
+
+
+def test_holds_on_a_nan_action(policy_spec: StationSpec) -> None:
+    policy = _policy()
+    policy.action_mean.fill_(float("nan"))  # type: ignore[operator]  # e.g. broken normalisation statistics
+    station = FakeStation(policy_spec, clock=FakeClock())
+    log = PolicyRunner(policy, station).run(5)
+    assert log.held_reason is not None and log.held_reason.startswith("non-finite action at step 0")
+    assert station.applied == [] and station.holds == 1 and log.steps[-1].held
+
+
+def test_holds_on_a_deadline_miss_streak(policy_spec: StationSpec) -> None:
+    # Calls: reset, NUM_BG blanks, then the steps. Step 0 overruns alone (tolerated);
+    # steps 3, 4, 5 overrun in a row.
+    slow = [0.0] * (NUM_BG + 1) + [0.05, 0.0, 0.0, 0.05, 0.05, 0.05]
+    station = FakeStation(policy_spec, clock=FakeClock(), observe_s=slow)
+    log = PolicyRunner(_policy(), station, max_deadline_misses=3).run(20)
+    assert [s.deadline_miss for s in log.steps] == [True, False, False, True, True, True]
+    assert log.held_reason is not None and "3 deadline misses in a row" in log.held_reason
+    assert station.holds == 1 and log.steps[-1].held and len(station.applied) == 6
+    assert log.latencies()[0] == pytest.approx(0.05) and log.deadline_s == pytest.approx(1 / 30)
+
+
+def test_holds_on_a_device_error(policy_spec: StationSpec) -> None:
+    station = FakeStation(policy_spec, clock=FakeClock(), fail_at_step=NUM_BG + 1 + 3)
+    log = PolicyRunner(_policy(), station).run(10)
+    assert log.held_reason is not None
+    assert log.held_reason.startswith("device error: station.observe(): FakeDeviceError")
+    assert log.num_steps == 3 and len(station.applied) == 3 and station.holds == 1
+
+
+def test_ctrl_c_holds_then_propagates(policy_spec: StationSpec) -> None:
+    station = FakeStation(
+        policy_spec, clock=FakeClock(), fail_at_step=NUM_BG + 2, fail_with=KeyboardInterrupt
+    )
+    with pytest.raises(KeyboardInterrupt):
+        PolicyRunner(_policy(), station).run(10)
+    assert station.holds == 1 and len(station.applied) == 1
+
+
+def test_a_policy_that_does_not_fit_the_station_is_refused(policy_spec: StationSpec) -> None:
+    other = fake_spec({"side": (24, 32, 3)}, {"left": (32, 24, 3)}, num_joints=3)
+    with pytest.raises(ValueError, match=r"cameras \['wrist'\].*tactile sensors \['right'\]"):
+        PolicyRunner(_policy(), FakeStation(other, clock=FakeClock()))
+    rgb = fake_spec(
+        policy_spec.cameras, policy_spec.tactile, num_joints=2, tactile_color_order="RGB"
+    )
+    with pytest.raises(ValueError, match="trained on BGR tactile frames"):
+        PolicyRunner(_policy(), FakeStation(rgb, clock=FakeClock()))
+
+
+class _ScriptedPolicy:
+    """Returns the given actions in turn (the runner only needs this much of a policy)."""
+
+    def __init__(self, actions: list[list[float]]) -> None:
+        self.actions = [np.asarray(a, dtype=np.float64) for a in actions]
+        self.calls = 0
+        self.blanks = 0
+        self.preprocessor = SimpleNamespace(
+            config=SimpleNamespace(num_background_frames=1), add_blank=self._blank
+        )
+
+    def _blank(self, obs: Any) -> bool:
+        self.blanks += 1
+        return True
+
+    def reset(self) -> None:
+        self.calls = 0
+
+    def select_action(self, obs: Any) -> np.ndarray:
+        a = self.actions[self.calls % len(self.actions)]
+        self.calls += 1
+        return a[None]
+
+
+_ANY_FLOAT = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([1e300, -1e300, 2.8, -2.8, 0.0, 1.0]),
+    st.floats(-3.0, 3.0),
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    actions=st.lists(st.lists(_ANY_FLOAT, min_size=3, max_size=3), min_size=1, max_size=12),
+    state=st.lists(st.floats(-4.0, 4.0), min_size=3, max_size=3),
+)
+def test_never_commands_a_target_outside_the_limits(
+    actions: list[list[float]], state: list[float]
+) -> None:
+    spec = fake_spec({"wrist": (4, 4, 3)}, {"left": (4, 4, 3)}, num_joints=2, max_step=0.1)
+    station = FakeStation(spec, clock=FakeClock(), state=np.array([state], np.float32))
+    log = PolicyRunner(_ScriptedPolicy(actions), station).run(len(actions))
+    applied = np.array(station.applied).reshape(-1, 3)
+    low, high = np.array(spec.action_low), np.array(spec.action_high)
+    step = np.array(spec.max_step)
+    assert ((applied >= low) & (applied <= high)).all()
+    assert (np.abs(np.diff(applied, axis=0)) <= step + 1e-12).all()
+    if len(applied):
+        # The first target starts from the observed joint positions (clipped to the limits).
+        q = np.array(state[:2], np.float32).astype(np.float64)
+        lo = np.clip(q - step[:2], low[:2], high[:2])
+        hi = np.clip(q + step[:2], low[:2], high[:2])
+        assert ((applied[0, :2] >= lo - 1e-12) & (applied[0, :2] <= hi + 1e-12)).all()
+    bad = [i for i, a in enumerate(actions) if not np.isfinite(a).all()]
+    if bad:
+        assert str(log.held_reason).startswith(f"non-finite action at step {bad[0]}")
+        assert len(applied) == bad[0] and station.holds == 1
+    else:
+        assert log.held_reason is None and len(applied) == len(actions) and station.holds == 0
+    for entry in log.steps:
+        if entry.action is not None:
+            assert entry.clamped == (not np.array_equal(entry.action, entry.raw_action))  # type: ignore[arg-type]
