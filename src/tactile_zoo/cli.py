@@ -331,8 +331,7 @@ def cmd_run_policy(args: argparse.Namespace) -> int:
         log = run_policy(_hw_config(args, "RunPolicyConfig"))
     except (DeviceError, ImportError) as err:
         return _hw_error(err)
-    summary = getattr(log, "summary", None)
-    _write((summary() if callable(summary) else repr(log)) + "\n")
+    _write(json.dumps(log.summary()) + "\n")
     return 0
 
 

@@ -78,3 +78,53 @@ def test_record_teleop_without_a_leader_is_a_clean_error(
     code = main(["record", str(path), "--set", "source=teleop", "--set", "leader.host=127.0.0.254"])
     assert code == 2
     assert "cannot reach the robot" in capsys.readouterr().err
+
+
+def test_run_policy_on_a_dry_run_station_writes_the_log(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], one_thread: None
+) -> None:
+    import json
+
+    import tactile_zoo as tz
+    from tactile_zoo.act import ACTPolicy
+    from tactile_zoo.act.preprocess import PreprocessorConfig
+
+    from ..act.tiny import tiny_config
+
+    obs = tz.build(
+        "resnet18",
+        cameras=("front",),
+        dim=32,
+        vision_pretrained=False,
+        encoder_kwargs={"img_size": (32, 32)},
+    )
+    policy = ACTPolicy(
+        tiny_config(),
+        obs,
+        action_dim=8,
+        state_dim=8,
+        preprocessor=PreprocessorConfig(num_background_frames=2),
+    )
+    policy.save_pretrained(tmp_path / "policy")
+    cfg = {
+        "station": {
+            "fake_sensors": True,
+            "fake_arm": True,
+            "camera_width": 32,
+            "camera_height": 24,
+            "cameras": {"front": ""},
+            "digits": {"left": "", "right": ""},
+            "control_hz": 30,
+        },
+        "policy": "policy",
+        "steps": 4,
+        "runner": {"max_deadline_misses": 1000},
+        "log": "logs/run.json",
+    }
+    (tmp_path / "run.yaml").write_text(yaml.safe_dump(cfg))
+    assert main(["run-policy", str(tmp_path / "run.yaml")]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["steps"] == 4 and summary["held_reason"] is None
+    log = json.loads((tmp_path / "logs" / "run.json").read_text())
+    assert len(log["steps"]) == 4
+    assert all(len(s["action"]) == 8 for s in log["steps"])

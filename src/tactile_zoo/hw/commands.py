@@ -242,7 +242,7 @@ def run_policy(config: RunPolicyConfig) -> Any:
     """Run the exported policy on the station for ``config.steps`` steps; returns the rollout
     log (written to ``config.log`` as JSON when set)."""
     from ..act import ACTPolicy
-    from ..rollout import PolicyRunner  # type: ignore[attr-defined]
+    from ..rollout import PolicyRunner
 
     policy = ACTPolicy.from_pretrained(config.policy)
     station = FR3Station.from_config(_build(FR3StationConfig, config.station, "station"))
