@@ -21,7 +21,7 @@ $(VENV)/.installed: pyproject.toml $(PY)
 	touch $@
 
 $(VENV)/.installed-test: $(VENV)/.installed
-	$(PY) -m pip install -q $(TORCH_PINS) -e ".[test,docs]"
+	$(PY) -m pip install -q $(TORCH_PINS) -e ".[test,docs,hw,sim]"
 	touch $@
 
 install: $(VENV)/.installed
