@@ -78,6 +78,9 @@ def test_stream_ages_are_seconds_since_each_stamp(spec: StationSpec, clock: Fake
     assert set(ages) == set(spec.streams())
     assert ages["tactile.left"] == pytest.approx(0.05) and ages["images.wrist"] == 0.0
     assert stream_ages(station.observe(), spec, clock.now_ns())["state"] == pytest.approx(0.2)
+    grid = FakeStation(spec, clock=FakeClock(10**9 + 10_000_000), stream_hz={"tactile.left": 50.0})
+    # 1.01 s on a 50 Hz grid: the last frame was taken at 1.0 s (tick 50), 10 ms before.
+    assert grid.observe()[timestamp_key("tactile.left")] == 10**9
     del obs[timestamp_key("state")]
     with pytest.raises(KeyError, match="timestamp.state"):
         stream_ages(obs, spec, 0)

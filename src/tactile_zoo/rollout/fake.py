@@ -59,6 +59,9 @@ class FakeStation:
             its reading is when observed, in s: a constant or one entry per call.
         observe_s: Time each observation takes (the clock advances or sleeps), a constant or
             one entry per call.
+        stream_hz: Stream -> the rate its device delivers readings at: the reading served was
+            taken at the last tick of that rate's grid (a 60 Hz DIGIT's frame is up to 16.7 ms
+            old), before ``lag_s`` is applied. Streams not named are stamped at the call.
         seed: Seed of the generated frames.
 
     Frame ``i`` of every stream is served at the ``i``-th call since the last :meth:`reset`
@@ -79,6 +82,7 @@ class FakeStation:
         fail_with: BaseException | type[BaseException] = FakeDeviceError,
         lag_s: Mapping[str, Schedule] | None = None,
         observe_s: Schedule = 0.0,
+        stream_hz: Mapping[str, float] | None = None,
         seed: int = 0,
     ) -> None:
         if not isinstance(spec, StationSpec):
@@ -125,6 +129,14 @@ class FakeStation:
             raise ValueError(
                 f"FakeStation: lag_s names {unknown_streams}, streams are {list(spec.streams())}"
             )
+        unknown_streams = sorted(set(stream_hz or {}) - set(spec.streams()))
+        if unknown_streams:
+            raise ValueError(
+                f"FakeStation: stream_hz names {unknown_streams}, streams are {list(spec.streams())}"
+            )
+        self._period_ns = {s: round(1e9 / float(hz)) for s, hz in (stream_hz or {}).items()}
+        if any(p <= 0 for p in self._period_ns.values()):
+            raise ValueError(f"FakeStation: stream_hz must be positive, got {stream_hz}")
         self.lag_s = dict(lag_s or {})
         self.observe_s = observe_s
         self.fail_at_step = fail_at_step
@@ -158,8 +170,9 @@ class FakeStation:
             bool(self._gripper[i % len(self._gripper)]) if self._gripper is not None else False
         )
         for stream in self.spec.streams():
-            lag = _at(self.lag_s.get(stream), call)
-            obs[timestamp_key(stream)] = now - round(lag * 1e9)
+            period = self._period_ns.get(stream)
+            taken = now - now % period if period else now
+            obs[timestamp_key(stream)] = taken - round(_at(self.lag_s.get(stream), call) * 1e9)
         self.clock.sleep(_at(self.observe_s, call))
         return obs
 
