@@ -44,6 +44,7 @@ nav:
       - Transforms: transforms.md
       - ACT policy: act.md
       - Training: training.md
+      - Recording and running policies: rollout.md
       - Pretraining encoders: pretraining.md
       - Configuration reference: configuration.md
       - Adding a component: adding_a_component.md
@@ -71,3 +72,4 @@ nav:
       - Data: api/data.md
       - ACT: api/act.md
       - Training: api/training.md
+      - Rollout: api/rollout.md

@@ -24,3 +24,12 @@ def test_bc_policy_example_trains_saves_and_reloads(tmp_path: Path, one_thread: 
     assert result["reload_max_abs_difference"] == pytest.approx(0.0, abs=1e-6)
     assert result["encoder_reload_max_abs_difference"] == pytest.approx(0.0, abs=1e-6)
     assert result["fusion_is_film"] == 1.0
+
+
+def test_record_and_run_example_records_then_runs_within_the_limits(
+    tmp_path: Path, one_thread: None
+) -> None:
+    result = _load("record_and_run").main(tmp_path, steps=12)
+    assert result["recorded_steps"] == 24 and result["policy_steps"] == 12
+    assert result["held"] == 0.0
+    assert result["max_target_change"] <= 0.05 + 1e-12  # fake_spec's max_step
