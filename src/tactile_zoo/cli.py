@@ -12,11 +12,15 @@ import sys
 import textwrap
 from collections.abc import Sequence
 from dataclasses import asdict, is_dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import torch
 
 from .registry import ENCODERS, FUSIONS, Entry
+
+if TYPE_CHECKING:
+    from .protocols import InputSpec
+    from .training import TrainingTask
 
 
 def _write(text: str) -> None:
@@ -122,7 +126,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     if kind == "encoder":
         info["embed_dim"] = module.embed_dim
         info["frozen_in_policy"] = module.frozen_in_policy
-        info["input_spec"] = module.input_spec.to_dict()
+        info["input_spec"] = cast("InputSpec", module.input_spec).to_dict()
     _write(json.dumps(info, indent=2, default=str) + "\n")
     return 0
 
@@ -151,7 +155,7 @@ TASKS: dict[str, str] = {
 }
 
 
-def task_class(name: object) -> type:
+def task_class(name: object) -> type[TrainingTask]:
     """The :class:`~tactile_zoo.training.TrainingTask` subclass of a task name."""
     import importlib
 
@@ -239,7 +243,14 @@ def cmd_import_lerobot(args: argparse.Namespace) -> int:
     from .data.lerobot import import_lerobot
 
     # The options' dest names are import_lerobot's keyword names.
-    names = ("camera_keys", "state_key", "action_key", "gripper_key", "gripper_threshold", "task")
+    names: tuple[str, ...] = (
+        "camera_keys",
+        "state_key",
+        "action_key",
+        "gripper_key",
+        "gripper_threshold",
+        "task",
+    )
     names += ("episodes", "tactile_color_order", "revision", "overwrite")
     options = {name: getattr(args, name) for name in names}
     try:

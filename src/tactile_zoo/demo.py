@@ -219,7 +219,10 @@ def encoder_fusion_table(
         seen_shapes: list[tuple[int, ...]] = []
 
         def record(
-            module: torch.nn.Module, args: object, out: torch.Tensor, shapes: list = seen_shapes
+            module: torch.nn.Module,
+            args: object,
+            out: torch.Tensor,
+            shapes: list[tuple[int, ...]] = seen_shapes,
         ) -> None:
             shapes.append(tuple(out.shape))
 

@@ -25,7 +25,7 @@ import contextlib
 import difflib
 import logging
 from collections.abc import Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
@@ -124,7 +124,7 @@ def _camera_weights(backbone: str) -> WeightSource:
         return RESNET18_WEIGHTS
     cfg = get_pretrained_cfg(backbone)
     repo = getattr(cfg, "hf_hub_id", None) if cfg is not None else None
-    if not repo:
+    if cfg is None or not repo:
         raise ValueError(
             f"vision_backbone {backbone!r}: timm names no hub repository with pretrained weights "
             "for it; use vision_pretrained=False or another backbone"
@@ -194,6 +194,9 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
     ``N`` tokens each input contributed.
     """
 
+    image_mean: torch.Tensor  # (1, 3, 1, 1) ImageNet statistics (buffers)
+    image_std: torch.Tensor
+
     def __init__(
         self,
         *,
@@ -228,9 +231,11 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
             self.register_buffer(name, torch.tensor(values).view(1, 3, 1, 1), persistent=False)
         self._layout_cache: dict[tuple[Any, ...], tuple[torch.Tensor, dict[str, slice]]] = {}
         self.token_groups: dict[str, slice] = {}
-        if self.tactile_frozen:
-            self.tactile_encoder.requires_grad_(False)
-            self.tactile_encoder.eval()
+        if tactile_encoder is not None and self.tactile_frozen:
+            # The protocol names only the tactile members; check_encoder made it an nn.Module.
+            module = cast(nn.Module, tactile_encoder)
+            module.requires_grad_(False)
+            module.eval()
 
     @property
     def tactile_frozen(self) -> bool:
@@ -257,8 +262,8 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
 
     def train(self, mode: bool = True) -> ObservationEncoder:
         super().train(mode)
-        if self.tactile_frozen:
-            self.tactile_encoder.eval()
+        if self.tactile_encoder is not None and self.tactile_frozen:
+            cast(nn.Module, self.tactile_encoder).eval()
         return self
 
     @property
@@ -309,6 +314,7 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
                 )
             else:
                 gripper = torch.zeros(batch, dtype=torch.bool, device=tactile.device)
+            assert self.fusion is not None  # set together with the tactile encoder
             tokens = self.fusion(visual, tactile, gripper)
         pos, groups = self._layout(camera_grids, tactile_layout, tokens.device)
         if tokens.shape[1] != pos.shape[1]:
@@ -323,8 +329,7 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
     def _camera_image(x: object, key: str, batch: int | None) -> torch.Tensor:
         """A camera batch ``(B, 3, H, W)``, float RGB in [0, 1] (up to
         :data:`CAMERA_RANGE_SLACK`); raw frames are pointed at the policy's preprocessor."""
-        raw = isinstance(x, np.ndarray) or (isinstance(x, torch.Tensor) and x.dtype == torch.uint8)
-        if raw:
+        if isinstance(x, np.ndarray) or (isinstance(x, torch.Tensor) and x.dtype == torch.uint8):
             raise TypeError(
                 f"{key}: expected a floating-point image batch (B, 3, H, W) with RGB values in "
                 f"[0, 1], got a {type(x).__name__} of dtype {x.dtype} and shape "
@@ -349,7 +354,7 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
     ) -> tuple[torch.Tensor, list[tuple[int, int]]]:
         by_size: dict[tuple[int, int], list[int]] = {}
         for i, img in enumerate(images):
-            by_size.setdefault(tuple(img.shape[-2:]), []).append(i)
+            by_size.setdefault((img.shape[-2], img.shape[-1]), []).append(i)
         per_camera: list[torch.Tensor | None] = [None] * len(images)
         grids: list[tuple[int, int]] = [(0, 0)] * len(images)
         for idxs in by_size.values():
@@ -378,7 +383,7 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
             check_images(self._require(obs, key), key, channels=spec.channels, batch=batch)
             for key in (TACTILE_PREFIX + s for s in self.tactile_sensors)
         ]
-        hw = tuple(frames[0].shape[-2:])
+        hw = (frames[0].shape[-2], frames[0].shape[-1])
         for s, f in zip(self.tactile_sensors, frames, strict=True):
             if tuple(f.shape[-2:]) != hw:
                 raise ValueError(
@@ -394,7 +399,7 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
             .transpose(0, 1)
             .reshape(batch, n_sensors * n_tok, d)
         )
-        grid = self.tactile_encoder.token_grid(hw)  # type: ignore[arg-type]
+        grid = self.tactile_encoder.token_grid(hw)
         return tactile, (n_tok, self.tactile_encoder.num_prefix_tokens, grid)
 
     def _layout(

@@ -8,7 +8,7 @@ when a component is built (:func:`check_encoder`, :func:`check_fusion`), never p
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Literal, Protocol, runtime_checkable
+from typing import Any, Literal, Protocol, runtime_checkable
 
 import torch
 from torch import nn
@@ -110,6 +110,9 @@ class TactileEncoder(Protocol):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor: ...
 
+    # Calling the module runs ``forward`` (nn.Module's hooks); every nn.Module has it.
+    def __call__(self, x: torch.Tensor) -> torch.Tensor: ...
+
 
 @runtime_checkable
 class Fusion(Protocol):
@@ -132,6 +135,10 @@ class Fusion(Protocol):
         self, visual: torch.Tensor, tactile: torch.Tensor, gripper_closed: torch.Tensor
     ) -> torch.Tensor: ...
 
+    def __call__(
+        self, visual: torch.Tensor, tactile: torch.Tensor, gripper_closed: torch.Tensor
+    ) -> torch.Tensor: ...
+
 
 _ENCODER_MEMBERS = (
     "embed_dim",
@@ -143,7 +150,9 @@ _ENCODER_MEMBERS = (
 _FUSION_MEMBERS = ("dim", "tactile_dim", "uses_gripper_state", "output_tokens")
 
 
-def _check_members(obj: object, name: str, protocol: str, members: tuple[str, ...]) -> None:
+def _check_members(obj: object, name: str, protocol: str, members: tuple[str, ...]) -> Any:
+    """``obj`` once it is an nn.Module with ``members``; typed ``Any`` because the members'
+    types are what the caller checks next."""
     if not isinstance(obj, nn.Module):
         raise TypeError(f"{name} must be a torch.nn.Module, got {type(obj).__name__}")
     missing = [m for m in members if not hasattr(obj, m)]
@@ -151,6 +160,7 @@ def _check_members(obj: object, name: str, protocol: str, members: tuple[str, ..
         raise TypeError(
             f"{name} ({type(obj).__name__}) does not satisfy {protocol}: missing {missing}"
         )
+    return obj
 
 
 def check_encoder(obj: object, name: str = "encoder") -> TactileEncoder:
@@ -159,16 +169,16 @@ def check_encoder(obj: object, name: str = "encoder") -> TactileEncoder:
     Raises:
         TypeError: naming every missing member or wrongly typed attribute.
     """
-    _check_members(obj, name, "TactileEncoder", _ENCODER_MEMBERS)
-    if not isinstance(obj.input_spec, InputSpec):
+    module = _check_members(obj, name, "TactileEncoder", _ENCODER_MEMBERS)
+    if not isinstance(module.input_spec, InputSpec):
         raise TypeError(
-            f"{name}.input_spec must be an InputSpec, got {type(obj.input_spec).__name__}"
+            f"{name}.input_spec must be an InputSpec, got {type(module.input_spec).__name__}"
         )
-    if not isinstance(obj.embed_dim, int) or obj.embed_dim <= 0:
-        raise TypeError(f"{name}.embed_dim must be a positive int, got {obj.embed_dim!r}")
-    if not isinstance(obj.num_prefix_tokens, int) or obj.num_prefix_tokens < 0:
+    if not isinstance(module.embed_dim, int) or module.embed_dim <= 0:
+        raise TypeError(f"{name}.embed_dim must be a positive int, got {module.embed_dim!r}")
+    if not isinstance(module.num_prefix_tokens, int) or module.num_prefix_tokens < 0:
         raise TypeError(
-            f"{name}.num_prefix_tokens must be an int >= 0, got {obj.num_prefix_tokens!r}"
+            f"{name}.num_prefix_tokens must be an int >= 0, got {module.num_prefix_tokens!r}"
         )
     assert isinstance(obj, TactileEncoder)
     return obj

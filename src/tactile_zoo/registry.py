@@ -26,7 +26,7 @@ import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 from torch import nn
 
@@ -256,10 +256,10 @@ def create_encoder(
         raise ValueError("pass either pretrained=True or checkpoint=..., not both")
     kwargs = _build_kwargs(ENCODERS, entry, overrides, checkpoint)
     model = entry.builder(**kwargs)
-    check_encoder(model, name)
+    encoder = check_encoder(model, name)
     set_build_config(model, "encoder", name, kwargs)
     _load_weights(model, entry, pretrained, checkpoint, strict, cache_dir)
-    return model
+    return encoder
 
 
 def create_fusion(name: str, **kwargs: Any) -> Fusion:
@@ -279,10 +279,10 @@ def create_fusion(name: str, **kwargs: Any) -> Fusion:
     checkpoint = kwargs.pop("checkpoint", None)
     kwargs = _build_kwargs(FUSIONS, entry, kwargs, checkpoint)
     model = entry.builder(**kwargs)
-    check_fusion(model, name)
+    fusion = check_fusion(model, name)
     set_build_config(model, "fusion", name, kwargs)
     _load_weights(model, entry, False, checkpoint, True, None)
-    return model
+    return fusion
 
 
 def _build_kwargs(
@@ -344,10 +344,15 @@ def register_factory(kind: str, factory: Factory) -> None:
 
 def set_build_config(module: nn.Module, kind: str, name: str, kwargs: Mapping[str, Any]) -> None:
     """Record what built ``module`` so that ``save_pretrained`` writes it to config.json."""
-    module._tz_build_config = {"kind": kind, "name": name, "kwargs": to_jsonable(dict(kwargs))}
+    # Straight into __dict__, where build_kwargs and PretrainedMixin read it.
+    module.__dict__["_tz_build_config"] = {
+        "kind": kind,
+        "name": name,
+        "kwargs": to_jsonable(dict(kwargs)),
+    }
 
 
-def build_kwargs(module: nn.Module) -> dict[str, Any] | None:
+def build_kwargs(module: object) -> dict[str, Any] | None:
     """The arguments :func:`create_encoder` / :func:`create_fusion` built ``module`` with (a
     checkpoint folder's config included), or ``None`` for a module built otherwise."""
     record = module.__dict__.get("_tz_build_config")
@@ -435,7 +440,8 @@ def from_pretrained(
     )
 
 
-register_factory("encoder", lambda name, kwargs: create_encoder(name, **kwargs))
-register_factory("fusion", lambda name, kwargs: create_fusion(name, **kwargs))
+# The protocols do not name nn.Module; check_encoder / check_fusion guarantee it.
+register_factory("encoder", lambda name, kwargs: cast(nn.Module, create_encoder(name, **kwargs)))
+register_factory("fusion", lambda name, kwargs: cast(nn.Module, create_fusion(name, **kwargs)))
 register_factory("class", _build_class)
 set_config_builder(build_from_config)

@@ -4,6 +4,7 @@ channels-last weights and opt-in low-precision (bf16 / fp16) weights."""
 from __future__ import annotations
 
 import copy
+from typing import Any
 
 import torch
 from torch import nn
@@ -17,17 +18,19 @@ def _frozen_bn_affine(bn: nn.Module) -> tuple[torch.Tensor, torch.Tensor] | None
     Covers torchvision's / timm's ``FrozenBatchNorm2d`` (buffers ``weight``, ``bias``,
     ``running_mean``, ``running_var``) and ``nn.BatchNorm2d`` in eval mode.
     """
+    # FrozenBatchNorm2d has BatchNorm2d's attribute names but no common base class.
+    norm: Any = bn
     if isinstance(bn, nn.BatchNorm2d):
         if bn.training or bn.running_mean is None or bn.running_var is None:
             return None
         weight = bn.weight if bn.weight is not None else torch.ones_like(bn.running_var)
         bias = bn.bias if bn.bias is not None else torch.zeros_like(bn.running_mean)
     elif type(bn).__name__ == "FrozenBatchNorm2d" and hasattr(bn, "running_var"):
-        weight, bias = bn.weight, bn.bias
+        weight, bias = norm.weight, norm.bias
     else:
         return None
-    scale = weight * (bn.running_var + bn.eps).rsqrt()
-    return scale, bias - bn.running_mean * scale
+    scale = weight * (norm.running_var + norm.eps).rsqrt()
+    return scale, bias - norm.running_mean * scale
 
 
 def _fused_conv(conv: nn.Conv2d, scale: torch.Tensor, shift: torch.Tensor) -> nn.Conv2d:

@@ -12,6 +12,8 @@ Online form (LeRobot's ``ACTTemporalEnsembler``; equal to the original's offline
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 
 from ..validation import check_float, check_positive_int, check_tensor
@@ -77,7 +79,7 @@ class TemporalEnsembler:
         # Ordinary tensors even when the first call happens under torch.inference_mode, so the
         # ensembler keeps working if the caller later leaves inference mode.
         with torch.inference_mode(False):
-            opts = {"dtype": chunk.dtype, "device": chunk.device}
+            opts: dict[str, Any] = {"dtype": chunk.dtype, "device": chunk.device}
             self._buffers = (torch.empty(b, k, a, **opts), torch.empty(b, k, a, **opts))
             self._scratch = torch.empty(b, max(k - 1, 0), a, **opts)
             self._tables = (
@@ -114,6 +116,7 @@ class TemporalEnsembler:
             out.copy_(chunk)
         else:
             assert self._buffers is not None and self._tables is not None
+            assert self._scratch is not None
             if self._buffers[0].shape != chunk.shape:
                 raise ValueError(
                     "TemporalEnsembler.update: the chunk shape changed mid-episode from "

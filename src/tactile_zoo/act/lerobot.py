@@ -32,7 +32,7 @@ import logging
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypedDict
 
 import torch
 from safetensors.torch import save_file
@@ -187,6 +187,13 @@ class _Folder:
 # --------------------------------------------------------------------------- config
 
 
+class PolicyDims(TypedDict):
+    """The sizes :class:`~tactile_zoo.ACTPolicy` takes besides its config and encoder."""
+
+    action_dim: int
+    state_dim: int
+
+
 @dataclass
 class LeRobotACT:
     """A LeRobot ACT checkpoint in tactile_zoo terms (what :meth:`ACTPolicy.from_lerobot` builds).
@@ -213,7 +220,7 @@ class LeRobotACT:
     source: str = ""
 
     @property
-    def dims(self) -> dict[str, int]:
+    def dims(self) -> PolicyDims:
         """``action_dim`` and ``state_dim``, as the policy's constructor takes them."""
         return {"action_dim": self.action_dim, "state_dim": self.state_dim}
 

@@ -24,7 +24,7 @@ import dataclasses
 import logging
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -80,6 +80,17 @@ class ACTPolicy(PretrainedMixin, nn.Module):
     Call ``policy.eval()`` before a rollout and :meth:`reset` at every episode start;
     :meth:`select_action` never switches modes itself.
     """
+
+    # Buffers (register_buffer in __init__): normalisation statistics in dataset units and the
+    # VAE encoder's position table (with use_vae).
+    state_mean: torch.Tensor  # (S,)
+    state_std: torch.Tensor  # (S,)
+    action_mean: torch.Tensor  # (A,)
+    action_std: torch.Tensor  # (A,)
+    normalization_set: torch.Tensor  # () bool
+    vae_pos: torch.Tensor  # (1, k + 2, D)
+    # Set on fused_for_inference copies only (read with getattr).
+    _inference_only: bool
 
     def __init__(
         self,
@@ -209,7 +220,7 @@ class ACTPolicy(PretrainedMixin, nn.Module):
                         f"{key}: expected a 4-D image batch (B, C, H, W), got shape "
                         f"{tuple(x.shape)}"
                     )
-                shapes[key] = tuple(x.shape[1:])
+                shapes[key] = (x.shape[1], x.shape[2], x.shape[3])
             expected = shapes.get(key)
             if expected is None:
                 raise ValueError(
@@ -223,7 +234,7 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         b = batch[image_keys[0]].shape[0]
         state = check_vector_batch(batch[STATE_KEY], STATE_KEY, dim=self.state_dim, batch=b)
         if first:
-            self.config.input_shapes = shapes  # type: ignore[assignment]
+            self.config.input_shapes = shapes
         return state.to(self.state_mean.dtype)
 
     def _check_targets(
@@ -483,8 +494,9 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         backbone_ids = {id(p) for p in self.obs_encoder.camera_encoder.parameters()}
         tactile = self.obs_encoder.tactile_encoder
         if tactile is not None and not self.obs_encoder.tactile_frozen:
-            backbone_ids |= {id(p) for p in tactile.parameters()}
-        backbone, rest = [], []
+            backbone_ids |= {id(p) for p in cast(nn.Module, tactile).parameters()}
+        backbone: list[nn.Parameter] = []
+        rest: list[nn.Parameter] = []
         for p in self.parameters():
             if p.requires_grad:
                 (backbone if id(p) in backbone_ids else rest).append(p)

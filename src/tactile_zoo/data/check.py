@@ -20,7 +20,7 @@ The functions return reports; the CLI prints them (the library prints nothing).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -84,11 +84,11 @@ class FolderReport:
         return not self.problems and all(e.ok for e in self.episodes)
 
 
-def _shape_text(shapes: dict[str, tuple[int, ...]]) -> str:
+def _shape_text(shapes: Mapping[str, tuple[int, ...]]) -> str:
     return ", ".join(f"{n} {'x'.join(str(v) for v in s[:2])}" for n, s in shapes.items()) or "-"
 
 
-def _check_frames(path: Path, info: EpisodeInfo, report: EpisodeReport) -> np.ndarray | None:
+def _check_frames(path: Path, info: EpisodeInfo, report: EpisodeReport) -> np.ndarray:
     """Decode every frame; read the per-step arrays; return the gripper flags."""
     with open_episode(path) as f:
         for key in stream_keys(info):

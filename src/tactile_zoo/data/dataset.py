@@ -137,7 +137,7 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
         episodes: EpisodeSource | Sequence[EpisodeSource],
         *,
         chunk_size: int = 1,
-        tactile_transform: TactileTransform | Callable[[str], Any] | None = None,
+        tactile_transform: TactileTransform | Callable[..., Any] | None = None,
         cameras: Sequence[str] | None = None,
         tactile_sensors: Sequence[str] | None = None,
         action_mode: str = "absolute",
@@ -176,7 +176,7 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
                     f"{type(tactile_transform).__name__}"
                 )
             order = first.tactile_color_order
-            pipeline = (
+            pipeline: Any = (
                 tactile_transform
                 if hasattr(tactile_transform, "process_at")
                 else tactile_transform(color_order=order)

@@ -208,8 +208,8 @@ def _info(f: h5py.File, path: Path) -> EpisodeInfo:
         num_frames=t,
         fps=float(f.attrs["fps"]),
         task=str(f.attrs.get("task", "")),
-        cameras=cameras,  # type: ignore[arg-type]
-        tactile=sensors,  # type: ignore[arg-type]
+        cameras=cameras,
+        tactile=sensors,
         state_dim=int(qpos.shape[1]),
         action_dim=int(f[H5_ACTION_KEY].shape[1]),
         sensor_serials=serials,

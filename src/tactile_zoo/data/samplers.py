@@ -154,7 +154,8 @@ class EpochSampler:
             raise ValueError(f"cannot sample batches from an empty dataset (num_items={num_items})")
         _check_positive("EpochSampler", "batch_size", batch_size)
         self.num_items, self.batch_size, self.seed = num_items, batch_size, int(seed)
-        self._epoch, self._perm = -1, []
+        self._epoch = -1
+        self._perm: list[int] = []
 
     def _permutation(self, epoch: int) -> list[int]:
         if epoch != self._epoch:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import timm
 import torch
@@ -71,7 +72,9 @@ class ResNetEncoder(PretrainedMixin, nn.Module):
     def __init__(self, config: ResNetConfig | None = None) -> None:
         super().__init__()
         self.config = config or ResNetConfig()
-        backbone = timm.create_model(
+        # Any timm CNN: num_features, forward_features, feature_info and pretrained_cfg are
+        # timm's conventions, not members of a common typed base class.
+        backbone: Any = timm.create_model(
             self.config.arch,
             pretrained=False,
             num_classes=0,

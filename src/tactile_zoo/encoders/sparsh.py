@@ -150,7 +150,10 @@ class _SparshViT(VisionTransformer):
     multiple of 16 and the grid is known when the table is chosen.
     """
 
+    sincos_table: torch.Tensor  # (h * w, D) buffer for the config's grid
+
     def __init__(self, config: SparshConfig) -> None:
+        assert config.num_heads is not None  # SparshConfig.__post_init__ resolves None
         super().__init__(
             img_size=config.img_size,
             patch_size=PATCH_SIZE,
@@ -332,7 +335,7 @@ _SMALL = {"embed_dim": 384, "depth": 12}
 _BASE = {"embed_dim": 768, "depth": 12}
 
 
-def _build(defaults: dict[str, object], overrides: dict[str, object]) -> SparshEncoder:
+def _build(defaults: Mapping[str, object], overrides: Mapping[str, object]) -> SparshEncoder:
     return SparshEncoder(SparshConfig(**{**defaults, **overrides}))  # type: ignore[arg-type]
 
 

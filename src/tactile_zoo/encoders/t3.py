@@ -20,6 +20,7 @@ import logging
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import torch
 from timm.models.vision_transformer import VisionTransformer
@@ -130,8 +131,8 @@ class T3Encoder(PretrainedMixin, nn.Module):
         )
         # timm builds every LayerNorm with eps 1e-6; the trunk's are PyTorch's default 1e-5.
         for block in self.backbone.blocks[cfg.encoder_depth :]:
-            block.norm1.eps = TRUNK_LN_EPS
-            block.norm2.eps = TRUNK_LN_EPS
+            cast(nn.LayerNorm, block.norm1).eps = TRUNK_LN_EPS
+            cast(nn.LayerNorm, block.norm2).eps = TRUNK_LN_EPS
         self.backbone.norm.eps = TRUNK_LN_EPS
         self.embed_dim: int = cfg.embed_dim
         self.frozen_in_policy: bool = cfg.frozen_in_policy

@@ -24,7 +24,9 @@ discriminator) by name.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -272,7 +274,7 @@ class VQGANEncoder(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h = self.conv_in(x)
-        for level in self.down:
+        for level in cast(Iterable[_Level], self.down):
             for j, block in enumerate(level.block):
                 h = block(h)
                 if len(level.attn) > 0:

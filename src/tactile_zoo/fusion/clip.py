@@ -52,6 +52,7 @@ class CLIPFusion(FusionBase):
     """
 
     uses_gripper_state = False
+    pretrained_steps: torch.Tensor  # () int64 buffer
     # Read by ObservationEncoder: the paper freezes the tactile encoder + projection after CLIP.
     freezes_tactile_encoder = True
 

@@ -11,6 +11,7 @@ projection to the policy width, i.e. on the tactile representation itself.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 from torch import nn
@@ -60,14 +61,15 @@ class FiLMFusion(FusionBase):
             nn.Linear(config.hidden_dim, 2 * config.tactile_dim),
         )
         # Zero last layer: gamma = beta = 0 at start, so training begins from plain Concat.
-        nn.init.zeros_(self.film[2].weight)
-        nn.init.zeros_(self.film[2].bias)
+        last = cast(nn.Linear, self.film[2])
+        nn.init.zeros_(last.weight)
+        nn.init.zeros_(last.bias)
         self.proj = self.tactile_projection()
         self.joiner = TokenJoiner(config.dim, config.num_tactile_sensors)
 
     def modulation(self, gripper_closed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(gamma, beta)``, each ``(B, 1, tactile_dim)``, for a ``(B,)`` bool gripper state."""
-        g = gripper_closed.to(self.film[0].weight.dtype)[:, None]
+        g = gripper_closed.to(cast(nn.Linear, self.film[0]).weight.dtype)[:, None]
         gamma, beta = self.film(g).chunk(2, dim=-1)
         return gamma[:, None, :], beta[:, None, :]
 

@@ -313,7 +313,7 @@ def _recording(init: Callable[..., None]) -> Callable[..., None]:
     return __init__
 
 
-def _dataclass_hint(cls: type, param: str) -> type | None:
+def _dataclass_hint(cls: type[Any], param: str) -> type | None:
     """The dataclass that ``cls.__init__`` annotates ``param`` with (``Config`` or
     ``Config | None``), or ``None``."""
     try:
@@ -365,7 +365,7 @@ class PretrainedMixin:
         # Wrap the constructor the class uses, its own or one inherited from a non-mixin base;
         # one inherited from a recording class already records.
         if not getattr(cls.__init__, "_tz_records", False):
-            cls.__init__ = _recording(cls.__init__)  # type: ignore[misc]
+            cls.__init__ = _recording(cls.__init__)  # type: ignore[method-assign]
 
     def pretrained_config(self) -> dict[str, Any]:
         """What ``config.json`` stores: the registry's record ``{kind, name, kwargs}`` when the
@@ -439,7 +439,8 @@ class PretrainedMixin:
         Raises:
             TypeError: the folder holds another class of component.
         """
-        module = load_pretrained(
+        # object: an nn.Module that is (checked here) also the mixin subclass ``cls``.
+        module: object = load_pretrained(
             path_or_id, _installed_builder(), revision=revision, strict=strict, cache_dir=cache_dir
         )
         if not isinstance(module, cls):

@@ -244,8 +244,16 @@ def resolve_weight_source(source: WeightSource, *, cache_dir: str | Path | None 
         FileNotFoundError: a file is not cached and the hub is offline or unreachable (at once,
             naming the repository, file and revision and how to place the file in the cache).
     """
-    opts = {"revision": source.revision, "repo_type": source.repo_type, "cache_dir": cache_dir}
-    local_files = [hub_download(source.repo_id, f, **opts) for f in source.files]
+    local_files = [
+        hub_download(
+            source.repo_id,
+            f,
+            revision=source.revision,
+            repo_type=source.repo_type,
+            cache_dir=cache_dir,
+        )
+        for f in source.files
+    ]
     entry = source.entry or source.files[0]
     # hf_hub_download returns <snapshot>/<file>; the snapshot root is shared by all files.
     snapshot_root = Path(str(local_files[0])[: -len(source.files[0])])

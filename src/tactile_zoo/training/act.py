@@ -192,6 +192,7 @@ class ACTTask(TrainingTask):
 
     name = "act"
     config_class = ACTTaskConfig
+    config: ACTTaskConfig
 
     def setup(self, ctx: DistContext, *, batch_size: int, seed: int) -> None:
         super().setup(ctx, batch_size=batch_size, seed=seed)

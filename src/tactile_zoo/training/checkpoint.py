@@ -26,7 +26,7 @@ import random
 import shutil
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -59,7 +59,8 @@ def latest_checkpoint(output_dir: str | Path) -> Path | None:
 
 def rng_state(device: torch.device) -> dict[str, Any]:
     """This process's torch, numpy, python (and CUDA) RNG states as weights-only-loadable data."""
-    np_state = np.random.get_state()
+    # The default legacy=True form; numpy's stub types a call without arguments as the dict form.
+    np_state = cast(tuple[str, np.ndarray, int, int, float], np.random.get_state())
     state: dict[str, Any] = {
         "torch": torch.get_rng_state(),
         "numpy_keys": torch.from_numpy(np.asarray(np_state[1], dtype=np.int64)),

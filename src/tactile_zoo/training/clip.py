@@ -34,7 +34,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import torch
 import torch.nn.functional as F
@@ -45,7 +45,7 @@ from ..data.dataset import EpisodeDataset
 from ..data.episode import Episode
 from ..data.samplers import ClipRSampler, ClipTSampler
 from ..fusion.clip import CLIPFusion
-from ..hub import load_state_dict_strict
+from ..hub import PretrainedMixin, load_state_dict_strict
 from ..observation import ObservationEncoder, create_camera_encoder, refuse_random_frozen
 from ..protocols import TactileEncoder
 from ..registry import create_encoder, create_fusion
@@ -53,6 +53,9 @@ from ..transforms import for_encoder
 from ..validation import check_images, check_tensor
 from .distributed import DistContext, gather_with_grad
 from .task import TrainingTask, episode_sources, weight_decay_groups
+
+if TYPE_CHECKING:
+    from ..encoders.resnet import ResNetEncoder
 
 INIT_LOGIT_SCALE = math.log(1.0 / 0.07)
 MAX_LOGIT_SCALE = math.log(100.0)
@@ -126,7 +129,10 @@ class CameraFeatures(nn.Module):
     cameras' vectors are concatenated in order.
     """
 
-    def __init__(self, encoder: nn.Module, mean: Sequence[float], std: Sequence[float]) -> None:
+    mean: torch.Tensor  # (1, 3, 1, 1) buffers
+    std: torch.Tensor
+
+    def __init__(self, encoder: ResNetEncoder, mean: Sequence[float], std: Sequence[float]) -> None:
         super().__init__()
         self.encoder = encoder
         self.embed_dim = int(encoder.embed_dim)
@@ -184,6 +190,8 @@ class ContrastivePretrainer(nn.Module):
     ``observation.tactile.<sensor>`` model-ready ``(B, C, H', W')``.
     """
 
+    num_steps: torch.Tensor  # () int64 buffer: optimiser steps taken
+
     def __init__(
         self,
         tactile_encoder: TactileEncoder,
@@ -225,12 +233,14 @@ class ContrastivePretrainer(nn.Module):
         self.vision = _camera_features(vision_encoder)
         self.vision.requires_grad_(False)
         self.tactile_encoder = tactile_encoder
+        # The same object as an nn.Module (the protocol names only the tactile members).
+        tactile_module = cast(nn.Module, tactile_encoder)
         self.train_tactile_encoder = (
             not bool(tactile_encoder.frozen_in_policy)
             if train_tactile_encoder is None
             else bool(train_tactile_encoder)
         )
-        self.tactile_encoder.requires_grad_(self.train_tactile_encoder)
+        tactile_module.requires_grad_(self.train_tactile_encoder)
         self.fusion: CLIPFusion = create_fusion(  # type: ignore[assignment]
             variant,
             dim=dim,
@@ -253,7 +263,7 @@ class ContrastivePretrainer(nn.Module):
         super().train(mode)
         self.vision.eval()
         if not self.train_tactile_encoder:
-            self.tactile_encoder.eval()
+            cast(nn.Module, self.tactile_encoder).eval()
         return self
 
     @property
@@ -376,11 +386,11 @@ class ContrastivePretrainer(nn.Module):
         fusion.requires_grad_(True)
         fusion.proj.requires_grad_(False)
         fusion.pretrained_steps.copy_(self.num_steps)
-        encoder = copy.deepcopy(self.tactile_encoder).eval()
+        encoder = cast(nn.Module, copy.deepcopy(self.tactile_encoder)).eval()
         encoder.requires_grad_(True)
         if self.train_tactile_encoder:
             encoder = _frozen_in_policy_copy(encoder)
-        return fusion, encoder  # type: ignore[return-value]
+        return fusion, encoder
 
 
 def _frozen_in_policy_copy(encoder: nn.Module) -> nn.Module:
@@ -389,7 +399,9 @@ def _frozen_in_policy_copy(encoder: nn.Module) -> nn.Module:
     from ..registry import get_build_config
 
     build = get_build_config(encoder)
-    rebuilt = create_encoder(build["name"], **{**build["kwargs"], "frozen_in_policy": True})
+    rebuilt = cast(
+        nn.Module, create_encoder(build["name"], **{**build["kwargs"], "frozen_in_policy": True})
+    )
     load_state_dict_strict(rebuilt, encoder.state_dict(), source="the CLIP-trained encoder")
     return rebuilt.eval()
 
@@ -494,6 +506,7 @@ class CLIPTask(TrainingTask):
 
     name = "clip_r"
     config_class = CLIPTaskConfig
+    config: CLIPTaskConfig
     resumable_fields = ("data",)
     default_batch_size = 256
 
@@ -536,16 +549,22 @@ class CLIPTask(TrainingTask):
 
     def _make_sampler(self) -> ClipRSampler | ClipTSampler:
         c, masks, tasks = self.config, self.data.gripper_masks(), self.data.tasks
-        common = {"batch_size": self.batch_size, "closed_fraction": c.closed_fraction}
         if self.name == "clip_r":
-            return ClipRSampler(masks, tasks, seed=self.seed, **common)
+            return ClipRSampler(
+                masks,
+                tasks,
+                batch_size=self.batch_size,
+                closed_fraction=c.closed_fraction,
+                seed=self.seed,
+            )
         return ClipTSampler(
             masks,
             tasks,
+            batch_size=self.batch_size,
+            closed_fraction=c.closed_fraction,
             min_stride=c.min_stride,
             skip_short_episodes=c.skip_short_episodes,
             seed=self.seed,
-            **common,
         )
 
     def describe(self) -> str:
@@ -578,7 +597,8 @@ class CLIPTask(TrainingTask):
     def export(self, directory: Path) -> None:
         fusion, encoder = self.pretrainer.export()
         fusion.cpu().save_pretrained(directory / "fusion")
-        encoder.cpu().save_pretrained(directory / "tactile_encoder")
+        # Registry encoders save themselves (PretrainedMixin).
+        cast(PretrainedMixin, encoder.cpu()).save_pretrained(directory / "tactile_encoder")
 
     def close(self) -> None:
         if getattr(self, "data", None) is not None:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 import torch.distributed as dist
@@ -33,6 +34,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..encoders.sparsh import PATCH_SIZE, SparshEncoder, sparsh_sincos_table
+from ..protocols import ColorOrder
 from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
@@ -176,6 +178,9 @@ class DINOObjective(PretrainObjective):
     with ``parts = {"teacher_temp", "entropy"}`` (the mean entropy of the teacher targets).
     """
 
+    encoder: SparshEncoder
+    center: torch.Tensor  # (1, out_dim) buffer: the teacher outputs' running mean
+
     def __init__(self, encoder: SparshEncoder, config: DINOObjectiveConfig | None = None) -> None:
         super().__init__()
         if not isinstance(encoder, SparshEncoder):
@@ -203,7 +208,7 @@ class DINOObjective(PretrainObjective):
         self.default_weight_decay = cfg.weight_decay
 
     def input_pipeline(
-        self, color_order: str, frame_hw: tuple[int, int], num_background_frames: int = 50
+        self, color_order: ColorOrder, frame_hw: tuple[int, int], num_background_frames: int = 50
     ) -> TactilePipeline:
         return for_encoder(
             self.encoder, color_order=color_order, num_background_frames=num_background_frames
@@ -294,7 +299,8 @@ class DINOTask(EncoderPretrainTask):
         encoder = create_encoder(
             self.encoder_name, pretrained=pretrained and c.init is None, checkpoint=c.init, **kwargs
         )
-        return DINOObjective(encoder, self.objective_config())
+        # The tasks' encoders are SparshEncoders; DINOObjective refuses anything else.
+        return DINOObjective(cast(SparshEncoder, encoder), self.objective_config())
 
 
 __all__ = [

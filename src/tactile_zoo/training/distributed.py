@@ -75,7 +75,8 @@ def resolve_device(name: str, local_rank: int = 0) -> torch.device:
         if not torch.cuda.is_available():
             raise ValueError(f"device={name!r} but CUDA is not available")
         if device.index is None:
-            device = torch.device("cuda", local_rank)
+            # torch's stub types device.index as int; it is None for a bare "cuda".
+            device = torch.device("cuda", local_rank)  # type: ignore[unreachable]
     return device
 
 

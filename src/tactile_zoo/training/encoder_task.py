@@ -25,7 +25,7 @@ import abc
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 import torch
@@ -36,6 +36,8 @@ from ..data.dataset import EpisodeDataset
 from ..data.episode import Episode
 from ..data.hdf5 import read_episode_info
 from ..data.samplers import GripperGatedSampler
+from ..hub import PretrainedMixin
+from ..protocols import ColorOrder
 from ..transforms import TactilePipeline
 from .config import build_config
 from .distributed import DistContext
@@ -57,7 +59,7 @@ class PretrainObjective(nn.Module, abc.ABC):
 
     @abc.abstractmethod
     def input_pipeline(
-        self, color_order: str, frame_hw: tuple[int, int], num_background_frames: int = 50
+        self, color_order: ColorOrder, frame_hw: tuple[int, int], num_background_frames: int = 50
     ) -> TactilePipeline:
         """Preprocessing from raw ``(H, W, 3)`` frames (``frame_hw``, channels in
         ``color_order``) to what :meth:`prepare` takes."""
@@ -179,6 +181,7 @@ class EncoderPretrainTask(TrainingTask):
     """
 
     config_class = EncoderPretrainConfig
+    config: EncoderPretrainConfig
     resumable_fields = ("data",)
     default_batch_size = 64
     #: Encoder registry names this task pretrains; the first is the default.
@@ -285,7 +288,8 @@ class EncoderPretrainTask(TrainingTask):
         self.objective.after_step(step)
 
     def export(self, directory: Path) -> None:
-        self.objective.encoder.save_pretrained(directory)  # type: ignore[operator]
+        # The objectives' encoders are registry encoders, which save themselves.
+        cast(PretrainedMixin, self.objective.encoder).save_pretrained(directory)
 
     def close(self) -> None:
         if self.data is not None:

@@ -19,10 +19,13 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass, replace
+from typing import cast
 
 import torch
 from torch import nn
 
+from ..encoders.resnet import ResNetEncoder
+from ..protocols import ColorOrder
 from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
@@ -84,7 +87,9 @@ def mlp(in_dim: int, hidden: int, out_dim: int, *, bn_last: bool = False) -> nn.
     return nn.Sequential(*layers)
 
 
-def resnet_pyramid(encoder: nn.Module, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+def resnet_pyramid(
+    encoder: ResNetEncoder, x: torch.Tensor
+) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """Pooled ``h (B, 512)`` and ``[layer2, layer3, layer4]`` maps of a ResNet tactile encoder.
 
     ``encoder`` is a :class:`~tactile_zoo.encoders.resnet.ResNetEncoder` (timm ResNet in
@@ -99,7 +104,7 @@ def resnet_pyramid(encoder: nn.Module, x: torch.Tensor) -> tuple[torch.Tensor, l
     return f4.mean(dim=(2, 3)), [f2, f3, f4]
 
 
-def _channels(encoder: nn.Module, layer: str) -> int:
+def _channels(encoder: ResNetEncoder, layer: str) -> int:
     for info in encoder.backbone.feature_info:
         if info["module"] == layer:
             return int(info["num_chs"])
@@ -114,9 +119,11 @@ class SARLObjective(PretrainObjective):
     ``parts`` holds ``byol``, ``sal``, ``ppda``, ``ram`` (detached scalars).
     """
 
+    encoder: ResNetEncoder
+
     def __init__(
         self,
-        encoder: nn.Module,
+        encoder: ResNetEncoder,
         config: SARLObjectiveConfig | None = None,
         augment: ViewAugmentConfig | None = None,
     ) -> None:
@@ -154,12 +161,12 @@ class SARLObjective(PretrainObjective):
         self.default_weight_decay = cfg.weight_decay
 
     def input_pipeline(
-        self, color_order: str, frame_hw: tuple[int, int], num_background_frames: int = 50
+        self, color_order: ColorOrder, frame_hw: tuple[int, int], num_background_frames: int = 50
     ) -> TactilePipeline:
         """Background-subtracted RGB frames in [0, 1] at native size; views are cut from these."""
         spec = replace(
             self.encoder.input_spec,
-            size=tuple(frame_hw),
+            size=(frame_hw[0], frame_hw[1]),
             mean=None,
             std=None,
             value_range=(0.0, 1.0),
@@ -223,7 +230,8 @@ class SARLTask(EncoderPretrainTask):
     def build_objective(self) -> SARLObjective:
         c = self.config
         encoder = create_encoder(self.encoder_name, checkpoint=c.init, **c.encoder_kwargs)
-        return SARLObjective(encoder, self.objective_config())
+        # A ``sarl`` encoder is a ResNetEncoder; SARLObjective refuses anything else.
+        return SARLObjective(cast(ResNetEncoder, encoder), self.objective_config())
 
 
 __all__ = ["SARLObjective", "SARLObjectiveConfig", "SARLTask", "mlp", "resnet_pyramid"]

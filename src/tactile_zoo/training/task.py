@@ -50,7 +50,9 @@ def episode_sources(
     return paths
 
 
-def weight_decay_groups(module: nn.Module, weight_decay: float, **extra: Any) -> list[dict]:
+def weight_decay_groups(
+    module: nn.Module, weight_decay: float, **extra: Any
+) -> list[dict[str, Any]]:
     """AdamW groups of ``module``'s trainable parameters: ``weight_decay`` on matrices and
     kernels, none on biases, norms and scalars; ``extra`` (e.g. ``lr``) goes into both."""
     params = [p for p in module.parameters() if p.requires_grad]
@@ -73,7 +75,9 @@ class TrainingTask(nn.Module, ABC):
     """
 
     name: ClassVar[str]
-    config_class: ClassVar[type]
+    config_class: ClassVar[type[Any]]
+    #: An instance of ``config_class`` (subclasses annotate it with that class).
+    config: Any
     resumable_fields: ClassVar[tuple[str, ...]] = ()
     default_batch_size: ClassVar[int] = 8
     find_unused_parameters: bool = False
@@ -101,7 +105,7 @@ class TrainingTask(nn.Module, ABC):
         self.ctx, self.batch_size, self.seed = ctx, batch_size, seed
 
     @abstractmethod
-    def dataset(self) -> Dataset:
+    def dataset(self) -> Dataset[Any]:
         """The dataset the step sampler's indices address (items are collated per micro-batch)."""
 
     @abstractmethod

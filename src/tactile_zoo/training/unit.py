@@ -31,6 +31,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -45,6 +46,7 @@ from ..encoders.unit import (
     _group_norm,
 )
 from ..hub import StateDict, load_state_dict_strict, read_state_dict
+from ..protocols import ColorOrder
 from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
@@ -117,14 +119,14 @@ class VQGANDecoder(nn.Module):
             if i != 0:
                 nominal *= 2
             up[i] = _UpLevel(blocks, attns, upsample)
-        self.up = nn.ModuleList(up)
+        self.up = nn.ModuleList(cast(list[_UpLevel], up))  # every level set above
         self.norm_out = _group_norm(block_in)
         self.conv_out = nn.Conv2d(block_in, cfg.out_ch, 3, padding=1)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         h = self.mid(self.conv_in(z))
         for i in reversed(range(len(self.up))):
-            level = self.up[i]
+            level = cast(_UpLevel, self.up[i])
             for j, block in enumerate(level.block):
                 h = block(h)
                 if len(level.attn) > 0:
@@ -166,6 +168,7 @@ class UniTObjective(PretrainObjective):
     """
 
     optimizer_betas = (0.5, 0.9)
+    encoder: UniTEncoder
 
     def __init__(
         self,
@@ -192,7 +195,7 @@ class UniTObjective(PretrainObjective):
         self.default_weight_decay = self.config.weight_decay
 
     def input_pipeline(
-        self, color_order: str, frame_hw: tuple[int, int], num_background_frames: int = 50
+        self, color_order: ColorOrder, frame_hw: tuple[int, int], num_background_frames: int = 50
     ) -> TactilePipeline:
         return for_encoder(
             self.encoder, color_order=color_order, num_background_frames=num_background_frames
@@ -263,7 +266,8 @@ class UniTTask(EncoderPretrainTask):
     def build_objective(self) -> UniTObjective:
         c = self.config
         encoder = create_encoder(self.encoder_name, **c.encoder_kwargs)
-        objective = UniTObjective(encoder, self.objective_config())
+        # A ``unit`` encoder is a UniTEncoder; UniTObjective refuses anything else.
+        objective = UniTObjective(cast(UniTEncoder, encoder), self.objective_config())
         if c.init is not None:
             objective.load_vqgan_checkpoint(c.init)
         else:

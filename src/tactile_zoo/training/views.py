@@ -275,6 +275,9 @@ class TwoViewAugment(nn.Module):
     generator.
     """
 
+    mean: torch.Tensor  # (1, 3, 1, 1) buffers
+    std: torch.Tensor
+
     def __init__(self, config: ViewAugmentConfig | None = None) -> None:
         super().__init__()
         self.config = config or ViewAugmentConfig()

@@ -107,7 +107,11 @@ class TactilePipeline(nn.Module):
         self.per_frame = steps.Pipeline(*geometry)
         self.stack = steps.FrameStack(spec.frame_stride) if spec.frame_stride is not None else None
         # InputSpec sets mean and std together or neither.
-        self.normalize = steps.Normalize(spec.mean, spec.std) if spec.mean is not None else None
+        self.normalize = (
+            steps.Normalize(spec.mean, spec.std)
+            if spec.mean is not None and spec.std is not None
+            else None
+        )
 
     @property
     def needs_background(self) -> bool:

@@ -238,6 +238,9 @@ class RescaleRange(nn.Module):
 class Normalize(nn.Module):
     """Per-channel ``(x - mean) / std`` on ``(B, C, H, W)``."""
 
+    mean: torch.Tensor  # (1, C, 1, 1) buffers
+    std: torch.Tensor
+
     def __init__(self, mean: Sequence[float], std: Sequence[float]) -> None:
         super().__init__()
         for name, values in (("mean", mean), ("std", std)):
