@@ -9,7 +9,7 @@ TORCH_PINS := torch==2.14.1 torchvision==0.29.1
 # The docs' Python (generators, examples); the Markdown's code blocks are illustrative.
 DOCS_PY := docs/gen_config_reference.py docs/gen_components.py docs/examples
 
-.PHONY: demo test lint docs wheel-check install clean
+.PHONY: demo test lint typecheck docs wheel-check install clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -33,6 +33,10 @@ lint: $(VENV)/.installed-test
 	$(VENV)/bin/ruff check src tests benchmarks $(DOCS_PY)
 	$(VENV)/bin/ruff format --check src tests benchmarks $(DOCS_PY)
 
+# mypy on src/tactile_zoo at the strictness set in pyproject.toml [tool.mypy] (docs/testing.md).
+typecheck: $(VENV)/.installed-test
+	$(VENV)/bin/mypy
+
 # The API reference and guides as a site; --strict fails on broken links and references.
 docs: $(VENV)/.installed-test
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
@@ -41,10 +45,10 @@ docs: $(VENV)/.installed-test
 wheel-check: $(VENV)/.installed-test
 	PYTHON=$(PYTHON) TORCH_PINS="$(TORCH_PINS)" bash .ci/wheel_smoke.sh
 
-test: lint
+test: lint typecheck
 	$(VENV)/bin/pytest
 	$(MAKE) docs
 	$(MAKE) wheel-check
 
 clean:
-	rm -rf $(VENV) build dist site src/*.egg-info .pytest_cache .hypothesis
+	rm -rf $(VENV) build dist site src/*.egg-info .pytest_cache .hypothesis .mypy_cache
