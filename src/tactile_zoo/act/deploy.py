@@ -4,11 +4,15 @@ channels-last weights and opt-in low-precision (bf16 / fp16) weights."""
 from __future__ import annotations
 
 import copy
+import logging
+from typing import Any
 
 import torch
 from torch import nn
 
 from .layers import MultiHeadAttention
+
+logger = logging.getLogger(__name__)
 
 
 def _frozen_bn_affine(bn: nn.Module) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -97,3 +101,24 @@ def prepare_for_inference(
                 for param in module.parameters(recurse=False):
                     param.data = param.data.to(dtype)
     return count
+
+
+def deployment_copy(
+    policy: Any, *, channels_last: bool = True, dtype: torch.dtype | None = None
+) -> Any:
+    """An eval-mode, inference-only deep copy of ``policy`` (an ``ACTPolicy``; the policy module
+    imports this one, hence no annotation) prepared by
+    :func:`prepare_for_inference` (``dtype`` other than fp32: run under autocast), unchecked.
+    ``policy`` itself is not changed."""
+    fused: Any = copy.deepcopy(policy).eval()
+    count = prepare_for_inference(
+        fused.obs_encoder, fused.encoder, channels_last=channels_last, dtype=dtype
+    )
+    fused.requires_grad_(False)
+    if dtype is not None and dtype != torch.float32:
+        fused._low_precision = dtype
+    fused._inference_only = True
+    fused.reset()
+    fused._inference_cache = {}
+    logger.info("deployment copy: folded %d BatchNorm layers (dtype %s)", count, dtype)
+    return fused

@@ -19,7 +19,6 @@ statistics stored as buffers, so a saved policy folder is deployable as is.
 from __future__ import annotations
 
 import contextlib
-import copy
 import dataclasses
 import logging
 from collections.abc import Callable, Mapping
@@ -44,8 +43,9 @@ from ..validation import (
     check_vector_batch,
 )
 from .config import ACTConfig
-from .deploy import prepare_for_inference
+from .deploy import deployment_copy
 from .ensemble import TemporalEnsembler
+from .fast_path import DefaultPath, FastPathMixin, ReferenceCheck
 from .layers import MultiHeadAttention as MultiHeadAttention  # re-exported, its former home
 from .layers import TransformerDecoder, TransformerEncoder
 from .normalization import checked_stats
@@ -56,7 +56,7 @@ logger = logging.getLogger(__name__)
 KIND = "act_policy"
 
 
-class ACTPolicy(PretrainedMixin, nn.Module):
+class ACTPolicy(FastPathMixin, PretrainedMixin, nn.Module):
     """ACT over the tokens of an :class:`~tactile_zoo.ObservationEncoder`.
 
     Args:
@@ -78,7 +78,10 @@ class ACTPolicy(PretrainedMixin, nn.Module):
     ``action`` is in ``config.action_mode``; inference returns absolute targets.
 
     Call ``policy.eval()`` before a rollout and :meth:`reset` at every episode start;
-    :meth:`select_action` never switches modes itself.
+    :meth:`select_action` never switches modes itself. In eval mode predictions run on the
+    deployment path (:mod:`tactile_zoo.act.fast_path`: a cached copy with frozen BatchNorms
+    folded and channels-last weights, rebuilt when the weights change, checked against the plain
+    path on its first observation); set ``policy.fast_inference = False`` for the plain path.
     """
 
     def __init__(
@@ -91,6 +94,9 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         preprocessor: PreprocessorConfig | None = None,
     ) -> None:
         super().__init__()
+        self._default_path = DefaultPath()
+        #: Serve eval-mode predictions from the checked deployment copy (not saved).
+        self.fast_inference = True
         if not isinstance(config, ACTConfig):
             raise TypeError(f"config must be an ACTConfig, got {type(config).__name__}")
         if not isinstance(obs_encoder, ObservationEncoder):
@@ -390,7 +396,10 @@ class ACTPolicy(PretrainedMixin, nn.Module):
                 "ACTPolicy is in training mode during inference (dropout active); call "
                 "policy.eval() before rollouts",
             )
-        pred, _, _, _ = self._run(batch, state)
+        if self.training or not self.fast_inference:
+            pred = self._run(batch, state)[0]
+        else:  # the cached deployment copy (its own check for fused_for_inference copies)
+            pred = self._default_path.predict(self, batch, state)
         chunk = pred.to(self.action_std.dtype) * self.action_std + self.action_mean
         return to_absolute(chunk, state, self.delta_dims) if self.delta_dims else chunk
 
@@ -430,6 +439,9 @@ class ACTPolicy(PretrainedMixin, nn.Module):
         """A deployment copy: frozen BatchNorms folded into their convolutions, convolution
         weights in ``channels_last`` (oneDNN's fast layout on CPU), eval mode.
 
+        Eval-mode predictions already run such an fp32 copy (:mod:`.fast_path`); call this
+        for explicit low precision.
+
         Args:
             channels_last: Store 4-D weights channels-last.
             dtype: ``torch.bfloat16`` (or ``torch.float16``) for the opt-in low-precision path:
@@ -438,22 +450,14 @@ class ACTPolicy(PretrainedMixin, nn.Module):
                 a plain autocast would) and runs that part under ``torch.autocast``; the
                 decoder and action head stay fp32. ``None`` keeps fp32 everywhere.
 
-        fp32 copies give this policy's actions up to float rounding. The copy is for
-        :meth:`select_action` / :meth:`predict_action_chunk` only: its state dict no longer
-        matches the saved format, so :meth:`forward` (training) and :meth:`save_pretrained`
-        refuse to run on it; save the original policy instead.
+        The copy checks its first chunk against this policy's plain fp32 path (tolerance
+        ``fast_path.SELF_CHECK_TOLERANCE``: 1e-3 normalised units fp32, 1e-2 bf16 / fp16);
+        beyond it, it logs a WARNING and serves a plain fp32 snapshot of this policy. It is for
+        :meth:`select_action` / :meth:`predict_action_chunk` only (:meth:`forward` and
+        :meth:`save_pretrained` refuse: its state dict is not the saved format).
         """
-        fused = copy.deepcopy(self).eval()
-        count = prepare_for_inference(
-            fused.obs_encoder, fused.encoder, channels_last=channels_last, dtype=dtype
-        )
-        fused.requires_grad_(False)
-        if dtype is not None and dtype != torch.float32:
-            fused._low_precision = dtype
-        fused._inference_only = True
-        fused.reset()
-        fused._inference_cache = {}
-        logger.info("fused_for_inference: folded %d BatchNorm layers (dtype %s)", count, dtype)
+        fused = deployment_copy(self, channels_last=channels_last, dtype=dtype)
+        fused._default_path = ReferenceCheck(self, dtype or torch.float32)
         return fused
 
     def _refuse_if_inference_only(self, what: str) -> None:

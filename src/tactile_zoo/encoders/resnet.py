@@ -21,6 +21,7 @@ from ..hub import PretrainedMixin, StateDict, WeightSource
 from ..protocols import InputSpec
 from ..registry import register_encoder
 from ..validation import check_image_size, check_images
+from .patchify import use_matmul_patchify
 
 # Output stride of every torchvision-style ResNet: conv1 (2) * maxpool (2) * layers 2-4 (2 each).
 RESNET_STRIDE = 32
@@ -78,6 +79,9 @@ class ResNetEncoder(PretrainedMixin, nn.Module):
             global_pool="",
             in_chans=self.config.in_chans,
         )
+        # A timm model with a ViT-style patch embedding (any arch name is accepted) gets the
+        # reshape + matmul patchify; ResNets have none and are unchanged.
+        use_matmul_patchify(backbone)
         self.backbone = freeze_batch_norm_2d(backbone) if self.config.freeze_bn else backbone
         self.embed_dim: int = int(self.backbone.num_features)
         self.frozen_in_policy: bool = self.config.frozen_in_policy

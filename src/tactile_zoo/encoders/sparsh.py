@@ -3,7 +3,8 @@
 Architecture (facebookresearch/sparsh ``VisionTransformer`` as released in
 ``facebook/sparsh-dino-{small,base}``), built on timm's ``VisionTransformer``:
 
-- 6-channel input ``[frame t (RGB), frame t - stride (RGB)]``, 16x16 patches;
+- 6-channel input ``[frame t (RGB), frame t - stride (RGB)]``, 16x16 patches (computed as
+  reshape + matmul, :mod:`tactile_zoo.encoders.patchify`);
 - no CLS token, one register token, LayerScale (``ls1``/``ls2``), LayerNorm eps 1e-6;
 - a *fixed* 2-D sinusoidal position embedding added to the patch tokens only; the register
   token is prepended afterwards and carries no position. The table is computed for the input's
@@ -30,6 +31,7 @@ from ..hub import CheckpointFormatError, PretrainedMixin, StateDict, WeightSourc
 from ..protocols import InputSpec
 from ..registry import register_encoder
 from ..validation import check_image_size, check_images, check_positive_int
+from .patchify import use_matmul_patchify
 
 logger = logging.getLogger(__name__)
 
@@ -170,6 +172,9 @@ class _SparshViT(VisionTransformer):
             global_pool="",
             num_classes=0,
         )
+        # Reshape + matmul instead of the 6-channel 16x16 convolution, which oneDNN computes
+        # wrongly in bf16 on some CPUs (see tactile_zoo.encoders.patchify).
+        use_matmul_patchify(self)
         self.grid_size = (config.img_size[0] // PATCH_SIZE, config.img_size[1] // PATCH_SIZE)
         # Non-persistent: checkpoints never carry it, and .to(device) moves it.
         self.register_buffer(

@@ -29,6 +29,7 @@ from ..hub import CheckpointFormatError, PretrainedMixin, StateDict, WeightSourc
 from ..protocols import InputSpec
 from ..registry import register_encoder
 from ..validation import check_image_size, check_images
+from .patchify import use_matmul_patchify
 
 logger = logging.getLogger(__name__)
 
@@ -128,6 +129,8 @@ class T3Encoder(PretrainedMixin, nn.Module):
             global_pool="",
             num_classes=0,
         )
+        # Patchify as reshape + matmul: immune to oneDNN's bf16 patch-conv bug, same weights.
+        use_matmul_patchify(self.backbone)
         # timm builds every LayerNorm with eps 1e-6; the trunk's are PyTorch's default 1e-5.
         for block in self.backbone.blocks[cfg.encoder_depth :]:
             block.norm1.eps = TRUNK_LN_EPS
