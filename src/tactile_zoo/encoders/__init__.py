@@ -11,6 +11,7 @@ from typing import Any
 
 # Public name -> its module.
 _LAZY_ATTRS = {
+    "MatmulPatchConv": "patchify",
     "ResNetConfig": "resnet",
     "ResNetEncoder": "resnet",
     "SARLEncoder": "sarl",
@@ -20,8 +21,11 @@ _LAZY_ATTRS = {
     "T3Encoder": "t3",
     "UniTConfig": "unit",
     "UniTEncoder": "unit",
+    "bf16_patch_conv_broken": "patchify",
+    "cpu_supports_bf16": "patchify",
+    "use_matmul_patchify": "patchify",
 }
-_SUBMODULES = ("resnet", "sarl", "sparsh", "t3", "unit")
+_SUBMODULES = ("patchify", "resnet", "sarl", "sparsh", "t3", "unit")
 
 
 def __getattr__(name: str) -> Any:
