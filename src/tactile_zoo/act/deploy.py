@@ -4,11 +4,15 @@ channels-last weights and opt-in low-precision (bf16 / fp16) weights."""
 from __future__ import annotations
 
 import copy
+import logging
+from typing import Any
 
 import torch
 from torch import nn
 
 from .layers import MultiHeadAttention
+
+logger = logging.getLogger(__name__)
 
 
 def _frozen_bn_affine(bn: nn.Module) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -17,17 +21,19 @@ def _frozen_bn_affine(bn: nn.Module) -> tuple[torch.Tensor, torch.Tensor] | None
     Covers torchvision's / timm's ``FrozenBatchNorm2d`` (buffers ``weight``, ``bias``,
     ``running_mean``, ``running_var``) and ``nn.BatchNorm2d`` in eval mode.
     """
+    # FrozenBatchNorm2d has BatchNorm2d's attribute names but no common base class.
+    norm: Any = bn
     if isinstance(bn, nn.BatchNorm2d):
         if bn.training or bn.running_mean is None or bn.running_var is None:
             return None
         weight = bn.weight if bn.weight is not None else torch.ones_like(bn.running_var)
         bias = bn.bias if bn.bias is not None else torch.zeros_like(bn.running_mean)
     elif type(bn).__name__ == "FrozenBatchNorm2d" and hasattr(bn, "running_var"):
-        weight, bias = bn.weight, bn.bias
+        weight, bias = norm.weight, norm.bias
     else:
         return None
-    scale = weight * (bn.running_var + bn.eps).rsqrt()
-    return scale, bias - bn.running_mean * scale
+    scale = weight * (norm.running_var + norm.eps).rsqrt()
+    return scale, bias - norm.running_mean * scale
 
 
 def _fused_conv(conv: nn.Conv2d, scale: torch.Tensor, shift: torch.Tensor) -> nn.Conv2d:
@@ -97,3 +103,24 @@ def prepare_for_inference(
                 for param in module.parameters(recurse=False):
                     param.data = param.data.to(dtype)
     return count
+
+
+def deployment_copy(
+    policy: Any, *, channels_last: bool = True, dtype: torch.dtype | None = None
+) -> Any:
+    """An eval-mode, inference-only deep copy of ``policy`` (an ``ACTPolicy``; the policy module
+    imports this one, hence no annotation) prepared by
+    :func:`prepare_for_inference` (``dtype`` other than fp32: run under autocast), unchecked.
+    ``policy`` itself is not changed."""
+    fused: Any = copy.deepcopy(policy).eval()
+    count = prepare_for_inference(
+        fused.obs_encoder, fused.encoder, channels_last=channels_last, dtype=dtype
+    )
+    fused.requires_grad_(False)
+    if dtype is not None and dtype != torch.float32:
+        fused._low_precision = dtype
+    fused._inference_only = True
+    fused.reset()
+    fused._inference_cache = {}
+    logger.info("deployment copy: folded %d BatchNorm layers (dtype %s)", count, dtype)
+    return fused
