@@ -72,7 +72,9 @@ def test_unplug_mid_stream_raises_the_typed_error_to_every_reader() -> None:
 
 
 def test_reader_thread_stops_on_disconnect_and_use_after_raises() -> None:
-    dev = FakeDigit(numbered_frames(1), fps=1000.0)
+    # A slow stream: the read after reconnecting must see the fresh stream's first frame, not
+    # one the reader thread produced while the test was being scheduled.
+    dev = FakeDigit(numbered_frames(1), fps=2.0)
     with pytest.raises(DeviceNotConnectedError):
         dev.read(0.1)
     dev.connect()

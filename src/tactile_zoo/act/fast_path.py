@@ -232,9 +232,9 @@ class FastPathMixin(nn.Module):
 
     def _apply(self, fn: Any, recurse: bool = True) -> FastPathMixin:
         self._default_path.invalidate()  # the tensors are replaced
-        return super()._apply(fn, recurse)
+        return super()._apply(fn, recurse)  # type: ignore[no-untyped-call]
 
     def __getstate__(self) -> dict[str, Any]:
-        state = dict(super().__getstate__())
+        state = dict(super().__getstate__())  # type: ignore[no-untyped-call]
         state["_default_path"] = DefaultPath()
         return state

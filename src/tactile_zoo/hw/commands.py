@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, is_dataclass
 from pathlib import Path
 from typing import Any
@@ -264,15 +264,18 @@ def device_report() -> list[str]:
     from .digit import list_digits
     from .realsense import list_realsense
 
+    def digit_line(d: Mapping[str, str]) -> str:
+        return f"  {d.get('serial', '?')}  {d.get('dev_name', '')}"
+
+    def realsense_line(d: Mapping[str, str]) -> str:
+        return f"  {d.get('serial', '?')}  {d.get('name', '')}  USB {d.get('usb', '?')}"
+
+    listers: tuple[tuple[str, Callable[[], list[dict[str, str]]], Callable[..., str]], ...] = (
+        ("DIGIT", list_digits, digit_line),
+        ("RealSense", list_realsense, realsense_line),
+    )
     lines = []
-    for what, lister, fmt in (
-        ("DIGIT", list_digits, lambda d: f"  {d.get('serial', '?')}  {d.get('dev_name', '')}"),
-        (
-            "RealSense",
-            list_realsense,
-            lambda d: f"  {d.get('serial', '?')}  {d.get('name', '')}  USB {d.get('usb', '?')}",
-        ),
-    ):
+    for what, lister, fmt in listers:
         try:
             found = lister()
         except ImportError as err:

@@ -83,7 +83,7 @@ class _FakeStream(FrameDevice):
         if fail_after is not None and fail_after < 0:
             raise ValueError(f"{name}: fail_after must be >= 0 or None, got {fail_after}")
         self.frames = _load_frames(frames, color_order)
-        super().__init__(name, color_order, self.frames[0].shape)  # type: ignore[arg-type]
+        super().__init__(name, color_order, self.frames[0].shape)
         self.fps = float(fps)
         self.loop = loop
         self.fail_after = fail_after

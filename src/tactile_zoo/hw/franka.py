@@ -127,6 +127,7 @@ class FrankaArm:
         self._motion: Any = None
         self._mode: str | None = None  # "track" | "torque" | None
         self._closed = False
+        self._gripper_thread: _GripperThread | None = None
         self._lock = threading.RLock()
 
     # ------------------------------------------------------------------ connection
@@ -214,18 +215,28 @@ class FrankaArm:
 
     # ------------------------------------------------------------------ commands
     def set_gripper(self, closed: bool) -> None:
-        """Close (grasp with :attr:`grasp_force`) or open; returns at once, repeats are ignored."""
+        """Close (grasp with :attr:`grasp_force`) or open; returns at once, repeats are ignored.
+
+        The command runs on the gripper's own thread: libfranka's gripper calls block until the
+        fingers stop (about a second), longer than a control step. A command that arrives while
+        another is running aborts it (``Gripper.stop``) and runs next.
+        """
         if self._gripper is None or bool(closed) == self._closed:
             return
         self._closed = bool(closed)
+        if self._gripper_thread is None:
+            self._gripper_thread = _GripperThread(self)
+        self._gripper_thread.request(self._closed)
+
+    def _run_gripper_command(self, closed: bool) -> None:
         g = self._gripper
+        if g is None:
+            return
         if closed:
             # A wide epsilon: any width counts as grasped, so the fingers keep pressing.
-            self._call(
-                "gripper", g.grasp_async, 0.0, self.gripper_speed, self.grasp_force, 1.0, 1.0
-            )
+            self._call("gripper", g.grasp, 0.0, self.gripper_speed, self.grasp_force, 1.0, 1.0)
         else:
-            self._call("gripper", g.move_async, GRIPPER_MAX_WIDTH, self.gripper_speed)
+            self._call("gripper", g.move, GRIPPER_MAX_WIDTH, self.gripper_speed)
 
     def track(self, q: np.ndarray) -> None:
         """Set the joint impedance target to ``q`` (rad), starting the tracking motion if
@@ -308,3 +319,47 @@ class FrankaArm:
         if robot.has_errors:
             self._call("recovering from errors", robot.recover_from_errors)
         self._motion, self._mode = None, None
+
+
+class _GripperThread:
+    """Runs one arm's gripper commands off the control loop, newest request first.
+
+    A request while a command runs aborts that command (libfranka's ``Gripper.stop``, whose
+    blocking call then returns) so an open never waits for a grasp to finish. Errors are logged
+    (the next request tries again); the thread is a daemon and ends with the process.
+    """
+
+    def __init__(self, arm: FrankaArm) -> None:
+        self._arm = arm
+        self._cond = threading.Condition()
+        self._pending: bool | None = None
+        self._busy = False
+        self._thread = threading.Thread(target=self._loop, name=f"gripper-{arm.name}", daemon=True)
+        self._thread.start()
+
+    def request(self, closed: bool) -> None:
+        with self._cond:
+            self._pending = closed
+            busy = self._busy
+            self._cond.notify()
+        gripper = self._arm._gripper
+        if busy and gripper is not None:
+            try:
+                gripper.stop()
+            except Exception as err:  # an abort that fails must not stop the control loop
+                logger.warning("%s: aborting the gripper command failed: %s", self._arm.name, err)
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                while self._pending is None:
+                    self._cond.wait()
+                closed, self._pending = self._pending, None
+                self._busy = True
+            try:
+                self._arm._run_gripper_command(closed)
+            except DeviceError as err:
+                logger.warning("%s", err)
+            finally:
+                with self._cond:
+                    self._busy = False
