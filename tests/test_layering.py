@@ -14,7 +14,9 @@ Layers, lowest first (a module may import its own layer and the ones below):
    is a use of trained encoders and may come to need them, while nothing below should depend
    on it. Inside training the runtime never imports a task (``TASK_MODULES``): tasks plug into
    the runtime, so the runtime must stay usable without any one of them.
-5. top: cli, demo, hw.*, sim.*
+5. stations: hw.*, sim.* (the real and the simulated ``Station``), side by side: neither imports
+   the other, so the simulator never pulls in a hardware SDK and the reverse.
+6. top: cli, demo
 
 The package root ``tactile_zoo/__init__.py`` re-exports from every layer, so it is exempt as an
 importer; as an import target it counts as top, since importing it pulls in everything.
@@ -48,7 +50,7 @@ TASK_MODULES = frozenset(
 )
 
 ROOT = "tactile_zoo"
-LAYERS = ("core", "components", "observation", "act", "training", "top")
+LAYERS = ("core", "components", "observation", "act", "training", "stations", "top")
 
 # Module or package -> group; a package entry covers its submodules. The group refines the
 # layer where the layer has inner rules (components, training).
@@ -73,8 +75,8 @@ CLASSIFICATION: dict[str, str] = {
     "tactile_zoo.analysis": "analysis",
     "tactile_zoo.cli": "top",
     "tactile_zoo.demo": "top",
-    "tactile_zoo.hw": "top",
-    "tactile_zoo.sim": "top",
+    "tactile_zoo.hw": "hw",
+    "tactile_zoo.sim": "sim",
 }
 
 GROUP_LAYER = {
@@ -88,6 +90,8 @@ GROUP_LAYER = {
     "training": "training",
     "rollout": "training",
     "analysis": "training",
+    "hw": "stations",
+    "sim": "stations",
     "top": "top",
     "root": "top",
 }
@@ -98,6 +102,8 @@ FORBIDDEN_GROUP_EDGES = {
     ("data", "fusion"): "data.* may import only core and data.*",
     ("data", "transforms"): "data.* may import only core and data.*",
     ("fusion", "data"): "fusion must not import data",
+    ("hw", "sim"): "hw and sim are siblings: neither imports the other",
+    ("sim", "hw"): "hw and sim are siblings: neither imports the other",
 }
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
