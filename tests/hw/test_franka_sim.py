@@ -145,6 +145,54 @@ def test_arm_hold_move_and_gripper(arms) -> None:
     assert not arm.gripper_closed()
 
 
+def test_policy_runner_drives_the_simulated_follower_within_the_limits(arms, one_thread) -> None:
+    import tactile_zoo as tz
+    from tactile_zoo.act import ACTPolicy
+    from tactile_zoo.act.preprocess import PreprocessorConfig
+    from tactile_zoo.hw import FakeDigit, FakeRealSense, FR3Station
+    from tactile_zoo.rollout import PolicyRunner
+
+    from ..act.tiny import tiny_config
+
+    _, follower = arms
+    follower.move_to(np.asarray(FR3_HOME))
+    obs = tz.build(
+        "resnet18",
+        cameras=("front",),
+        dim=32,
+        vision_pretrained=False,
+        encoder_kwargs={"img_size": (32, 32)},
+    )
+    policy = ACTPolicy(
+        tiny_config(),
+        obs,
+        action_dim=8,
+        state_dim=8,
+        preprocessor=PreprocessorConfig(num_background_frames=2),
+    ).eval()
+    # The station is not closed here: the module's last test closes the follower with it.
+    station = FR3Station(
+        follower,
+        {"front": FakeRealSense(np.zeros((1, 24, 32, 3), np.uint8))},
+        {
+            "left": FakeDigit(np.zeros((1, 16, 12, 3), np.uint8)),
+            "right": FakeDigit(np.zeros((1, 16, 12, 3), np.uint8)),
+        },
+    )
+    log = PolicyRunner(policy, station, max_deadline_misses=1000).run(6)
+    spec = station.spec
+    assert log.num_steps == 6 and not log.held, log.summary()
+    targets = log.actions()
+    assert (targets >= np.asarray(spec.action_low) - 1e-9).all()
+    assert (targets <= np.asarray(spec.action_high) + 1e-9).all()
+    # An untrained policy's targets are far from home: the max-step clamp kept them near it,
+    # and the simulated arm followed (impedance tracking) without a fault.
+    assert log.num_clamped >= 1
+    q = follower.joint_positions()
+    assert np.abs(q - np.asarray(FR3_HOME)).max() < 6 * max(spec.max_step[:7]) + 0.05
+    follower.hold()
+
+
 def test_teleoperated_recording_keeps_the_episode(arms, tmp_path) -> None:
     # Last in the module: closing the station closes the follower.
     from tactile_zoo.hw import FakeDigit, FakeRealSense, FR3Station

@@ -11,7 +11,8 @@ import pytest
 SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "soak_rollout.py"
 
 
-def test_a_five_second_soak_passes_its_goals(
+@pytest.mark.slow
+def test_a_thirty_second_soak_passes_its_goals(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], one_thread: None
 ) -> None:
     spec = importlib.util.spec_from_file_location("soak_rollout", SCRIPT)
@@ -22,7 +23,7 @@ def test_a_five_second_soak_passes_its_goals(
     rc = soak.main(
         [
             "--seconds",
-            "5",
+            "30",
             "--size",
             "small",
             "--episode-steps",
