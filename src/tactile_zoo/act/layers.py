@@ -3,6 +3,13 @@
 Positional embeddings are added to queries and keys, never to values. Layers are post-norm by
 default (``config.pre_norm`` switches to pre-norm); parameter names and initialisation follow
 ``nn.TransformerEncoderLayer`` / ACT, so parameter counts match the original.
+
+Dropout on the CPU draws its masks from 16-bit slices of 64-bit random words
+(:func:`cpu_dropout`): torch's CPU ``bernoulli_`` draws one 32-bit number per element in a serial
+loop, which made the dropout masks 13% of an ACT training step. The keep probability is
+``1 - p`` rounded to a multiple of ``2**-16`` and the kept entries are scaled by its inverse, so
+the output's expectation is the input, as with ``nn.Dropout``. On other devices the stock fused
+kernels run.
 """
 
 from __future__ import annotations
@@ -15,6 +22,35 @@ import torch.nn.functional as F
 from torch import nn
 
 from .config import ACTConfig
+
+
+def cpu_dropout(x: torch.Tensor, p: float) -> torch.Tensor:
+    """Inverted dropout of ``x`` (any shape) with drop probability ``p`` in ``[0, 1)``, its mask
+    drawn from the default generator 16 bits per element (4 elements per 64-bit draw).
+
+    ``p`` is rounded to ``round(p * 2**16) / 2**16`` (0.1 -> 0.1000061); kept entries are
+    multiplied by ``1 / (1 - p_rounded)``.
+    """
+    if not 0.0 <= p < 1.0:
+        raise ValueError(f"cpu_dropout: p must be in [0, 1), got {p}")
+    dropped_codes = round(p * 65536)
+    if dropped_codes == 0:
+        return x
+    n = x.numel()
+    words = torch.empty((n + 3) // 4, dtype=torch.int64, device=x.device)
+    words.random_(-(2**63), None)  # the full 64-bit range: every 16-bit slice is uniform
+    keep = words.view(torch.int16)[:n].view(x.shape) >= dropped_codes - 32768
+    return x.mul(keep).mul_(65536 / (65536 - dropped_codes))
+
+
+class Dropout(nn.Dropout):
+    """``nn.Dropout`` whose CPU masks come from :func:`cpu_dropout` (the same expectation,
+    several times faster); elsewhere, and in eval mode, exactly ``nn.Dropout``."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training and self.p > 0 and x.device.type == "cpu" and not self.inplace:
+            return cpu_dropout(x, self.p)
+        return super().forward(x)
 
 
 class MultiHeadAttention(nn.Module):
@@ -70,6 +106,14 @@ class MultiHeadAttention(nn.Module):
     ) -> torch.Tensor:
         q, k, v = self._project(query, key, value)
         mask = None if key_padding_mask is None else ~key_padding_mask[:, None, None, :]
+        if self.training and self.dropout > 0 and q.device.type == "cpu":
+            # Attention dropout on the CPU runs torch's unfused math path anyway; spelled out
+            # here so that its mask comes from the fast generator.
+            scores = (q * self.head_dim**-0.5) @ k.transpose(-2, -1)
+            if mask is not None:
+                scores = scores.masked_fill(~mask, float("-inf"))
+            probs = cpu_dropout(scores.softmax(dim=-1), self.dropout)
+            return self._merge(probs.to(v.dtype) @ v)
         out = F.scaled_dot_product_attention(
             q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0
         )
@@ -103,11 +147,11 @@ class _Layer(nn.Module):
         self.norm2 = nn.LayerNorm(d)
         if cross_attention:
             self.norm3 = nn.LayerNorm(d)
-        self.dropout = nn.Dropout(p)
-        self.dropout1 = nn.Dropout(p)
-        self.dropout2 = nn.Dropout(p)
+        self.dropout = Dropout(p)
+        self.dropout1 = Dropout(p)
+        self.dropout2 = Dropout(p)
         if cross_attention:
-            self.dropout3 = nn.Dropout(p)
+            self.dropout3 = Dropout(p)
         self.activation = F.relu if config.feedforward_activation == "relu" else F.gelu
         self.pre_norm = config.pre_norm
 
