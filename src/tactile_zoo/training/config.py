@@ -50,9 +50,16 @@ class RunConfig:
         grad_accum: Micro-batches per process and step (gradients are averaged over them).
         seed: Seeds initialisation, batch order and every random augmentation.
         device: ``"auto"`` (CUDA when available), ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
-        amp: Mixed precision: ``"auto"`` (bf16 autocast on CUDA devices and CPUs that support
-            it, fp16 with a gradient scaler on older GPUs), ``"bf16"``, ``"fp16"`` (CUDA only) or
-            ``"off"``.
+        amp: Mixed precision (the training precision): ``"auto"`` (bf16 autocast on CUDA devices
+            and CPUs with native bf16, AVX512-BF16 or AMX; fp16 with a gradient scaler on older
+            GPUs; fp32 elsewhere), ``"bf16"`` (refused on a device without native bf16),
+            ``"fp16"`` (CUDA only) or ``"off"`` (fp32). Weights, gradients and the optimiser
+            stay fp32 in every mode.
+        channels_last: Store the task's 4-D weights channels-last, so convolutions run in
+            oneDNN's / cuDNN's fast layout (the same arithmetic; about 10% of an fp32 ACT step on
+            the CPU, more under bf16). Checkpoints hold the same values either way.
+        compile: Run the task's forward through ``torch.compile`` (opt-in: the first steps pay
+            the compilation, minutes on a small CPU; needs a C++ compiler on the CPU).
         grad_clip: Maximum global gradient norm; ``None`` uses the task's default (ACT: its
             ``grad_clip_norm``), ``0`` disables clipping.
         log_every: Steps between log lines (and ``metrics.jsonl`` flushes).
@@ -76,6 +83,8 @@ class RunConfig:
     seed: int = 0
     device: str = "auto"
     amp: AmpMode = "auto"
+    channels_last: bool = True
+    compile: bool = False
     grad_clip: float | None = None
     log_every: int = 10
     checkpoint_every: int = 1000
@@ -97,6 +106,8 @@ class RunConfig:
         "num_workers",
         "resume",
         "device",
+        "channels_last",
+        "compile",
         "loggers",
         "wandb_project",
     )
@@ -114,6 +125,11 @@ class RunConfig:
                 raise ValueError(f"RunConfig.{name} must be an int >= 0, got {value!r}")
         if self.amp not in ("auto", "off", "bf16", "fp16"):
             raise ValueError(f"RunConfig.amp must be auto, off, bf16 or fp16, got {self.amp!r}")
+        for name in ("channels_last", "compile"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(
+                    f"RunConfig.{name} must be true or false, got {getattr(self, name)!r}"
+                )
         if self.grad_clip is not None and self.grad_clip < 0:
             raise ValueError(f"RunConfig.grad_clip must be >= 0 or None, got {self.grad_clip}")
         unknown = sorted(set(self.loggers) - {"tensorboard", "wandb"})

@@ -14,6 +14,9 @@ What it guarantees for every task:
   process with ``grad_accum = W``. Only rank 0 writes files.
 - **Mixed precision, accumulation, clipping**: autocast (bf16, or fp16 with a gradient scaler),
   ``no_sync`` on all but the last micro-batch, global-norm clipping.
+- **Speed settings for every task** (:mod:`.speed`): fused AdamW where torch has it for the
+  device (else foreach), channels-last weights (``RunConfig.channels_last``), and the opt-in
+  ``torch.compile`` (``RunConfig.compile``).
 - **Loud failures**: a non-finite loss stops the run naming the step; Ctrl-C in a one-process
   run writes a checkpoint of the last completed step and logs how to resume.
 """
@@ -49,6 +52,7 @@ from .checkpoint import (
     truncate_metrics,
 )
 from .config import RunConfig, check_same_settings, to_plain
+from .speed import build_adamw, compile_model, to_channels_last
 from .task import TrainingTask
 
 logger = logging.getLogger(__name__)
@@ -108,9 +112,25 @@ def cpu_has_native_bf16() -> bool:
 
 
 def resolve_amp(mode: str, device: torch.device) -> tuple[torch.dtype | None, bool]:
-    """``(autocast dtype or None, whether a GradScaler is needed)`` for ``RunConfig.amp``."""
+    """``(autocast dtype or None, whether a GradScaler is needed)`` for ``RunConfig.amp``.
+
+    Raises:
+        ValueError: ``"fp16"`` off CUDA, or ``"bf16"`` on a device without native bf16 (a CPU
+            without AVX512-BF16 / AMX, a GPU before Ampere), where torch would emulate it at a
+            fraction of fp32's speed.
+    """
     if mode == "fp16" and device.type != "cuda":
         raise ValueError("amp='fp16' needs a CUDA device; use amp='bf16' or 'off' on the CPU")
+    if mode == "bf16" and device.type == "cpu" and not cpu_has_native_bf16():
+        raise ValueError(
+            "amp='bf16': this CPU has no native bf16 (neither AVX512-BF16 nor AMX), so bf16 "
+            "would be emulated and slower than fp32; use amp='off' (or 'auto')"
+        )
+    if mode == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
+        raise ValueError(
+            f"amp='bf16': {torch.cuda.get_device_name(device)} has no bf16 support; use "
+            "amp='fp16' or 'off' (or 'auto')"
+        )
     if mode == "auto":
         if device.type == "cuda":
             mode = "bf16" if torch.cuda.is_bf16_supported() else "fp16"
@@ -268,8 +288,9 @@ def _fit(task: TrainingTask, run: RunConfig, ctx: distributed.DistContext) -> Fi
     seed_everything(run.seed)
     task.setup(ctx, batch_size=batch_size, seed=run.seed)
     task.to(ctx.device)
-    optimizer_kwargs = {"fused": ctx.device.type in ("cpu", "cuda"), **task.optimizer_defaults()}
-    optimizer = torch.optim.AdamW(task.param_groups(), **optimizer_kwargs)
+    if run.channels_last:
+        to_channels_last(task)
+    optimizer = build_adamw(task.param_groups(), **task.optimizer_defaults())
     params = [p for g in optimizer.param_groups for p in g["params"]]
     amp_dtype, needs_scaler = resolve_amp(run.amp, ctx.device)
     scaler = torch.amp.GradScaler(ctx.device.type, enabled=needs_scaler)
@@ -296,6 +317,7 @@ def _fit(task: TrainingTask, run: RunConfig, ctx: distributed.DistContext) -> Fi
             find_unused_parameters=task.find_unused_parameters,
             broadcast_buffers=False,
         )
+    step_model = compile_model(model, ctx.device) if run.compile else model
     sampler = ShardedBatchSampler(
         task.step_sampler(),
         rank=ctx.rank,
@@ -321,7 +343,7 @@ def _fit(task: TrainingTask, run: RunConfig, ctx: distributed.DistContext) -> Fi
         sinks = _Sinks(run, output_dir, settings)
         logger.info(
             "training %s: steps %d..%d, global batch %d (%d process(es) x %d micro-batch(es)), "
-            "device %s, amp %s, %.2fM trainable parameters",
+            "device %s, amp %s, channels_last %s, compile %s, %.2fM trainable parameters",
             task.describe(),
             start + 1,
             run.steps,
@@ -330,6 +352,8 @@ def _fit(task: TrainingTask, run: RunConfig, ctx: distributed.DistContext) -> Fi
             run.grad_accum,
             ctx.device,
             amp_dtype or "off",
+            run.channels_last,
+            run.compile,
             sum(p.numel() for p in params) / 1e6,
         )
 
@@ -412,7 +436,7 @@ def _fit(task: TrainingTask, run: RunConfig, ctx: distributed.DistContext) -> Fi
                 )
                 with sync:
                     with autocast:
-                        loss, logs = model(batch)
+                        loss, logs = step_model(batch)
                     scaler.scale(loss.float() / run.grad_accum).backward()
                 for k, v in {"loss": loss, **logs}.items():
                     v = v.detach().float().reshape(())

@@ -1,0 +1,142 @@
+"""The runtime's speed settings: validated, reaching every task, and bf16 training that follows
+fp32's loss curve."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from tactile_zoo.training import RunConfig, runtime, speed
+from tactile_zoo.training.runtime import resolve_amp
+
+from ..act.tiny import tiny_batch, tiny_policy
+from .test_runtime import TASKS, _task_config, episode_dirs  # noqa: F401  (fixture)
+
+
+@pytest.mark.parametrize("name", ["channels_last", "compile"])
+def test_switches_must_be_booleans(name: str) -> None:
+    with pytest.raises(ValueError, match=f"RunConfig.{name} must be true or false"):
+        RunConfig(output_dir="o", **{name: "yes"})
+
+
+def test_defaults_are_the_fast_safe_ones() -> None:
+    run = RunConfig(output_dir="o")
+    assert (run.amp, run.channels_last, run.compile) == ("auto", True, False)
+    assert {"channels_last", "compile"} <= set(RunConfig.RESUMABLE)
+
+
+def test_bf16_is_refused_where_the_cpu_lacks_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(runtime, "cpu_has_native_bf16", lambda: False)
+    with pytest.raises(ValueError, match="no native bf16"):
+        resolve_amp("bf16", torch.device("cpu"))
+    assert resolve_amp("auto", torch.device("cpu")) == (None, False)  # auto falls back to fp32
+    assert resolve_amp("off", torch.device("cpu")) == (None, False)
+
+
+def test_build_adamw_is_fused_on_the_cpu_and_refuses_an_implementation_choice() -> None:
+    params = [torch.nn.Parameter(torch.randn(3, 3))]
+    assert speed.build_adamw(params, lr=1e-3).defaults["fused"] is True
+    with pytest.raises(ValueError, match="chooses the implementation"):
+        speed.build_adamw(params, foreach=True)
+
+
+def test_build_adamw_falls_back_to_foreach(monkeypatch: pytest.MonkeyPatch) -> None:
+    real = torch.optim.AdamW
+
+    def no_fused(params: Any, **kwargs: Any) -> torch.optim.AdamW:
+        if kwargs.get("fused"):
+            raise RuntimeError("fused=True requires all the params to be on a supported device")
+        return real(params, **kwargs)
+
+    monkeypatch.setattr(torch.optim, "AdamW", no_fused)
+    opt = speed.build_adamw([torch.nn.Parameter(torch.randn(2))])
+    assert opt.defaults["foreach"] is True and not opt.defaults["fused"]
+
+
+def test_compile_needs_a_cpp_compiler_on_the_cpu(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(speed.shutil, "which", lambda name: None)
+    with pytest.raises(RuntimeError, match="C\\+\\+ compiler"):
+        speed.compile_model(torch.nn.Linear(2, 2), torch.device("cpu"))
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_every_switch_reaches_every_task(
+    task: str,
+    episode_dirs: dict[str, Path],  # noqa: F811
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from tactile_zoo.cli import train_from_config
+
+    seen: dict[str, Any] = {"forward": []}
+    real_adamw, real_cl = speed.build_adamw, speed.to_channels_last
+
+    def adamw(*args: Any, **kwargs: Any) -> torch.optim.AdamW:
+        seen["optimizer"] = real_adamw(*args, **kwargs)
+        return seen["optimizer"]
+
+    def channels_last(module: torch.nn.Module) -> torch.nn.Module:
+        seen["channels_last"] = module
+        return real_cl(module)
+
+    def compile_model(module: torch.nn.Module, device: torch.device) -> Any:
+        seen["compiled"] = module
+
+        def call(*args: Any) -> Any:
+            # What the step sees: autocast on, 4-D weights channels-last.
+            four_d = [p for p in module.parameters() if p.dim() == 4]
+            seen["forward"].append(
+                (
+                    torch.is_autocast_enabled("cpu"),
+                    all(p.is_contiguous(memory_format=torch.channels_last) for p in four_d),
+                )
+            )
+            return module(*args)
+
+        return call
+
+    monkeypatch.setattr(runtime, "build_adamw", adamw)
+    monkeypatch.setattr(runtime, "to_channels_last", channels_last)
+    monkeypatch.setattr(runtime, "compile_model", compile_model)
+    monkeypatch.setattr(runtime, "cpu_has_native_bf16", lambda: True)  # any CPU runs bf16
+    overrides = {"steps": 1, "checkpoint_every": 0, "amp": "bf16", "compile": True}
+    train_from_config(_task_config(task, tmp_path / "run", episode_dirs, **overrides))
+    assert seen["channels_last"] is seen["compiled"], "the task itself, before compiling"
+    assert seen["optimizer"].defaults["fused"] is True
+    assert seen["forward"] and all(a and cl for a, cl in seen["forward"]), seen["forward"]
+
+
+#: bf16 training's loss may differ from fp32's by this much (relative) at every one of the 50
+#: steps on a fixed batch: bf16 rounds activations to 8 mantissa bits (~0.4% each) and the
+#: steps' differences compound; measured at 0.74% at worst (torch 2.14.1, x86 CPU).
+BF16_LOSS_TOLERANCE = 0.03
+
+
+def _loss_curve(amp: torch.dtype | None, steps: int = 50) -> list[float]:
+    torch.manual_seed(0)
+    policy = tiny_policy().train()
+    batch = tiny_batch(policy, 4, generator=torch.Generator().manual_seed(1))
+    speed.to_channels_last(policy)
+    optimizer = speed.build_adamw(policy.param_groups(lr=1e-3, backbone_lr=1e-4))
+    losses = []
+    torch.manual_seed(2)  # the same dropout masks and CVAE noise in both precisions
+    for _ in range(steps):
+        optimizer.zero_grad(set_to_none=True)
+        with torch.autocast("cpu", dtype=amp or torch.float32, enabled=amp is not None):
+            loss, _ = policy(batch)
+        loss.float().backward()
+        optimizer.step()
+        losses.append(float(loss.detach()))
+    return losses
+
+
+def test_bf16_loss_curve_follows_fp32_over_50_steps() -> None:
+    # Numerics only: a CPU without native bf16 emulates it (slowly, hence refused by the
+    # runtime) with the same rounding, so this runs everywhere.
+    fp32, bf16 = _loss_curve(None), _loss_curve(torch.bfloat16)
+    assert fp32[-1] < 0.7 * fp32[0], "the fixed batch is being fitted"
+    worst = max(abs(b - f) / f for f, b in zip(fp32, bf16, strict=True))
+    assert worst <= BF16_LOSS_TOLERANCE, f"bf16 deviates from fp32 by {worst:.3f} (relative)"
