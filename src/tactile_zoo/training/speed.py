@@ -9,7 +9,7 @@ implementation, the weights' memory format and the opt-in ``torch.compile``.
   (``RunConfig.compile``).
 
 Each is a pure function of the module and the device, so a benchmark can set up the very step
-the runtime runs (``benchmarks/training_step.py`` does).
+the runtime runs (``train_step`` in ``benchmarks/cases.py`` does).
 """
 
 from __future__ import annotations
