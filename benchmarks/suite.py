@@ -229,8 +229,6 @@ class Suite:
     ) -> None:
         times = timed.times
         median = statistics.median(times)
-        peak = self.peaks.get(dtype)
-        rate = None if gflop is None else gflop / (median / 1e3)
         row = {
             "group": group,
             "name": name,
@@ -240,8 +238,8 @@ class Suite:
             "min_ms": round(min(times), 3),
             "max_ms": round(max(times), 3),
             "repeats": len(times),
-            "gflop": None if gflop is None else round(gflop, 4),
-            "fraction_of_peak": None if rate is None or not peak else round(rate / peak, 4),
+            "gflop": None if gflop is None else _sig(gflop),
+            "fraction_of_peak": None,  # set by finish(), against the best peak seen
             "lerobot_median_ms": None,
             "speedup_vs_lerobot": None,
             "note": note,
@@ -321,6 +319,26 @@ class Suite:
             if group in self.groups:
                 self.log(group)
                 getattr(self, f"run_{group}")()
+        self.finish()
+
+    def finish(self) -> None:
+        """The peaks measured again (the best of both runs is the machine's capability: on a
+        shared machine the load differs) and every row's fraction of its dtype's peak."""
+        self.log("matmul peak, again")
+        first = dict(self.peaks)
+        for dtype, torch_dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+            if first.get(dtype) is not None:
+                again = matmul_peak(torch_dtype, n=self.sizes.peak_n)
+                self.peaks[dtype] = max(first[dtype] or 0.0, again)
+                self.notes.append(
+                    f"{dtype} matmul peak: {first[dtype]:.1f} GFLOP/s before the cases, "
+                    f"{again:.1f} after; fractions use the higher"
+                )
+        for row in self.results:
+            peak = self.peaks.get(row["dtype"])
+            if row["gflop"] is not None and peak:
+                rate = row["gflop"] / (row["median_ms"] / 1e3)
+                row["fraction_of_peak"] = _sig(rate / peak)
 
     def encoders(self) -> list[str]:
         return list(self.sizes.encoders or tz.list_encoders())
@@ -413,6 +431,11 @@ class Suite:
                  lambda: cases.train_step("resnet18", s, dev, "fp32", channels_last=False))
             )  # fmt: skip
         self.interleaved("train_step", train, self.peer_spec("train", s.train_batch))
+
+
+def _sig(x: float, digits: int = 4) -> float:
+    """``x`` to ``digits`` significant digits (a tiny case's GFLOP keeps its precision)."""
+    return float(f"{x:.{digits}g}")
 
 
 def table(results: list[dict[str, Any]]) -> str:
