@@ -73,8 +73,8 @@ TINY_ACT = {"chunk_size": 8, "dim_model": 32, "n_heads": 2, "dim_feedforward": 6
 
 PRESETS: dict[str, Sizes] = {
     "full": Sizes(),
-    # Under two minutes on an idle 2-core CPU: the study's frame size, small batches, two
-    # encoders, one training step (ResNet-18, channels-last).
+    # Meant for under two minutes on an idle 2-core CPU: the study's frame size, small
+    # batches, two encoders, one training step (ResNet-18, channels-last).
     "quick": Sizes(
         frame_hw=(240, 320),
         encoder_batches=(1, 2),

@@ -13,9 +13,9 @@ interleave its own rounds with LeRobot's while each side lives in its own enviro
 
 ``select``: ``ACTPolicy.select_action`` (eval, temporal ensembling 0.01) on one observation of
 ``images`` 3 x H x W cameras (ResNet-18 each, random weights) and the state. ``train``: one
-training step as ``lerobot-train`` runs it: forward (CVAE on), backward, gradient clipping at the
-optimiser preset's ``grad_clip_norm`` and ``torch.optim.AdamW`` with the config's preset (its default
-implementation), on a batch of ``B`` windows.
+training step as ``lerobot-train`` runs it: forward (CVAE on), backward, gradient clipping at
+the optimiser preset's ``grad_clip_norm`` and ``torch.optim.AdamW`` with the config's preset
+(its default implementation), on a batch of ``B`` windows.
 """
 
 from __future__ import annotations

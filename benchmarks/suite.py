@@ -22,7 +22,7 @@ carries LeRobot's median and the ratio ``lerobot / ours``.
 bf16 is measured where the device has native bf16 (``--bf16 always`` measures it anyway: a CPU
 without AVX512-BF16 / AMX emulates it, and the report says so). Presets: the full run (the
 study's sizes, every encoder and fusion: long on a small CPU); ``--quick`` (two encoders, small
-batches, one training step: under two minutes on an idle 2-core CPU; what CI runs);
+batches, one training step: meant for under two minutes on an idle 2-core CPU; what CI runs);
 ``--smoke`` (every code path at tiny sizes; its fractions of peak mean nothing, the peak
 matmul is tiny). Output: a table on stdout and ``DIR/<date>-<cpu>-<mode>.json`` (schema:
 :mod:`benchmarks.schema`).
@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime
+import functools
 import json
 import os
 import platform
@@ -348,13 +349,13 @@ class Suite:
         for name in self.encoders():
             for b in s.encoder_batches:
                 for dt in self.dtypes():
-                    build = lambda n=name, b=b, dt=dt: cases.encoder_forward(n, b, dt, s, dev)  # noqa: E731
+                    build = functools.partial(cases.encoder_forward, name, b, dt, s, dev)
                     self.simple("encoder", name, dt, b, build)
 
     def run_fusion(self) -> None:
         s, dev = self.sizes, self.device
         for fusion in s.fusions or tz.list_fusions():
-            build = lambda f=fusion: cases.fusion_forward(f, s, dev)  # noqa: E731
+            build = functools.partial(cases.fusion_forward, fusion, s, dev)
             self.simple("fusion", fusion, "fp32", 1, build)
 
     def run_transform(self) -> None:
@@ -439,7 +440,10 @@ def _sig(x: float, digits: int = 4) -> float:
 
 
 def table(results: list[dict[str, Any]]) -> str:
-    head = f"{'group':14s} {'case':30s} {'dtype':5s} {'batch':>5s} {'median ms':>11s} {'min':>9s} {'GFLOP':>8s} {'peak%':>6s} {'vs LeRobot':>10s}"
+    head = (
+        f"{'group':14s} {'case':30s} {'dtype':5s} {'batch':>5s} {'median ms':>11s} {'min':>9s} "
+        f"{'GFLOP':>8s} {'peak%':>6s} {'vs LeRobot':>10s}"
+    )
     lines = [head, "-" * len(head)]
     for r in results:
         gflop = "" if r["gflop"] is None else f"{r['gflop']:.2f}"
@@ -465,7 +469,7 @@ def main(argv: list[str] | None = None) -> int:
     run = sub.add_parser("run", help="run the suite")
     run.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     mode = run.add_mutually_exclusive_group()
-    mode.add_argument("--quick", action="store_true", help="a short run (under 2 min)")
+    mode.add_argument("--quick", action="store_true", help="a short run (what CI runs)")
     mode.add_argument("--smoke", action="store_true", help="every code path at tiny sizes")
     run.add_argument("--out", default="benchmarks/results", help="folder of the JSON report")
     run.add_argument("--threads", type=int, default=None, help="torch threads (both sides)")
