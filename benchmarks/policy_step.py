@@ -50,15 +50,21 @@ STATE_DIM = ACTION_DIM = 8
 SIZE_OVERRIDES: dict[str, dict[str, Any]] = {"resnet18": {"img_size": FRAME_HW}}
 
 
-def matmul_peak(dtype: torch.dtype, n: int = 2048, repeats: int = 6) -> float:
-    """Best GFLOP/s of an ``n x n`` by ``n x n`` matmul in ``dtype`` on this machine."""
-    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
+def matmul_peak(
+    dtype: torch.dtype, n: int = 2048, repeats: int = 6, device: str | torch.device = "cpu"
+) -> float:
+    """Best GFLOP/s of an ``n x n`` by ``n x n`` matmul in ``dtype`` on ``device``."""
+    a = torch.randn(n, n, dtype=dtype, device=device)
+    b = torch.randn(n, n, dtype=dtype, device=device)
+    sync = torch.cuda.synchronize if a.is_cuda else (lambda: None)
     best = float("inf")
     with torch.inference_mode():
         a @ b
+        sync()
         for _ in range(repeats):
             start = time.perf_counter()
             a @ b
+            sync()
             best = min(best, time.perf_counter() - start)
     return 2 * n**3 / best / 1e9
 

@@ -303,8 +303,10 @@ class Suite:
     def run(self) -> None:
         s, dev = self.sizes, self.device
         self.log("matmul peak")
-        self.peaks["fp32"] = matmul_peak(torch.float32, n=s.peak_n)
-        self.peaks["bf16"] = matmul_peak(torch.bfloat16, n=s.peak_n) if self.bf16 else None
+        self.peaks["fp32"] = matmul_peak(torch.float32, n=s.peak_n, device=dev)
+        self.peaks["bf16"] = (
+            matmul_peak(torch.bfloat16, n=s.peak_n, device=dev) if self.bf16 else None
+        )
         if not self.bf16:
             self.notes.append(
                 "bf16 not measured: this device has no native bf16 (AVX512-BF16 / AMX on the "
@@ -329,7 +331,7 @@ class Suite:
         first = dict(self.peaks)
         for dtype, torch_dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
             if first.get(dtype) is not None:
-                again = matmul_peak(torch_dtype, n=self.sizes.peak_n)
+                again = matmul_peak(torch_dtype, n=self.sizes.peak_n, device=self.device)
                 self.peaks[dtype] = max(first[dtype] or 0.0, again)
                 self.notes.append(
                     f"{dtype} matmul peak: {first[dtype]:.1f} GFLOP/s before the cases, "
