@@ -17,7 +17,7 @@ cameras are stamped on a 30 Hz grid and the DIGITs on a 60 Hz one, as the device
 them. ``--size small`` shrinks every frame (for CI). The policy downsizes the cameras to
 48x64 (its training size, ``input_shapes``) and runs ResNet-18 tactile encoders at 32x32.
 
-Reported: steps recorded, flagged and dropped; every episode re-read (and deleted unless
+Reported: steps recorded, flagged and dropped, control ticks skipped (the loop slower than 30 Hz); every episode re-read (and deleted unless
 ``--keep``); deadline misses, holds and step latency of the runner; RSS growth in each phase
 after its first episode or rollout. Goals (exit status 1 if one fails): every episode readable with as many steps as
 written, nothing dropped that was not flagged, RSS growth below ``--max-rss-growth-mb``
@@ -162,7 +162,15 @@ def record_phase(
     station: FakeStation, root: Path, seconds: float, steps: int, keep: bool
 ) -> tuple[dict[str, Any], list[str], float]:
     recorder = Recorder(station, root, task="soak")
-    out = {"episodes": 0, "steps": 0, "written": 0, "flagged": 0, "dropped": 0, "max_age_s": 0.0}
+    out = {
+        "episodes": 0,
+        "steps": 0,
+        "written": 0,
+        "flagged": 0,
+        "dropped": 0,
+        "skipped_ticks": 0,
+        "max_age_s": 0.0,
+    }
     problems: list[str] = []
     rss_after_warmup = float("nan")
     end = time.monotonic() + seconds
@@ -173,6 +181,7 @@ def record_phase(
         out["written"] += rec.num_written
         out["flagged"] += len(rec.flagged_steps)
         out["dropped"] += len(rec.dropped_steps)
+        out["skipped_ticks"] += rec.skipped_ticks
         out["max_age_s"] = max(out["max_age_s"], *rec.max_age().values())
         if not set(rec.dropped_steps) <= set(rec.flagged_steps):
             problems.append(f"episode {out['episodes']}: dropped steps that were not flagged")

@@ -89,6 +89,21 @@ def test_stale_steps_are_flagged_and_dropped_or_kept(
     assert list_episodes(tmp_path) == [rec.path, kept.path]
 
 
+def test_a_loop_slower_than_its_rate_reports_the_skipped_ticks(
+    spec: StationSpec, clock: FakeClock, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    # observe() takes 0.07 s, more than two 30 Hz periods: each step after the first overruns
+    # by more than a whole period and skips one tick (the recording runs at 15 Hz): say so.
+    station = FakeStation(spec, clock=clock, observe_s=0.07)
+    with caplog.at_level("WARNING", logger="tactile_zoo.rollout.recorder"):
+        rec = Recorder(station, tmp_path).record_episode(Scripted(spec), 6)
+    assert rec.complete and rec.num_written == 6
+    assert rec.skipped_ticks == 5
+    assert "5 control ticks skipped over 6 steps" in caplog.text
+    fast = Recorder(FakeStation(spec, clock=clock), tmp_path).record_episode(Scripted(spec), 6)
+    assert fast.skipped_ticks == 0
+
+
 def test_a_source_ends_an_episode_early(
     spec: StationSpec, clock: FakeClock, tmp_path: Path
 ) -> None:

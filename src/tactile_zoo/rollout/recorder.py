@@ -84,6 +84,9 @@ class EpisodeRecord:
             ``observe()`` returned minus the stream's host timestamp).
         interrupted_by: Why the episode ended early (the exception), ``None`` if it did not.
         num_written: Steps written to the file.
+        skipped_ticks: Control ticks skipped because a step overran its period (the station,
+            the source or the writer was slower than ``fps``): the episode's steps are then
+            further apart than ``1 / fps``. Logged as a warning.
     """
 
     path: Path | None
@@ -94,6 +97,7 @@ class EpisodeRecord:
     ages: dict[str, np.ndarray] = field(default_factory=dict)
     interrupted_by: str | None = None
     num_written: int = 0
+    skipped_ticks: int = 0
 
     def max_age(self) -> dict[str, float]:
         """Stream -> its largest age in s over the episode (``nan`` for an empty episode)."""
@@ -227,6 +231,16 @@ class Recorder:
             record.ages = {s: np.asarray(v, dtype=np.float64) for s, v in ages.items()}
             record.num_written = len(writer)
             record.interrupted_by = reason
+            record.skipped_ticks = rate.skipped
+            if rate.skipped:
+                logger.warning(
+                    "%s: %d control ticks skipped over %d steps: the loop ran slower than "
+                    "%g Hz (station, action source or writer too slow)",
+                    path.name,
+                    rate.skipped,
+                    record.num_steps,
+                    rate.hz,
+                )
             if reason is None and len(writer) > 0:
                 record.path, record.complete = writer.close(), True
             elif reason is None:
