@@ -226,6 +226,20 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compress_episodes(args: argparse.Namespace) -> int:
+    from tqdm.auto import tqdm
+
+    from .data import compress_episode, list_episodes
+
+    paths = list_episodes(args.dir)
+    before = sum(p.stat().st_size for p in paths)
+    for path in tqdm(paths, desc="compressing", unit="episode", disable=not sys.stderr.isatty()):
+        compress_episode(path, compression="lzf" if args.lzf else "gzip")
+    after = sum(p.stat().st_size for p in paths)
+    _write(f"{len(paths)} episodes: {before / 1e6:.1f} MB -> {after / 1e6:.1f} MB\n")
+    return 0
+
+
 def cmd_check_data(args: argparse.Namespace) -> int:
     from .data.check import check_folder, format_report
     from .transforms import DEFAULT_NUM_BACKGROUND_FRAMES
@@ -444,6 +458,13 @@ def make_parser() -> argparse.ArgumentParser:
         help="skip decoding every frame (faster; corrupt chunks go unnoticed)",
     )
     check.set_defaults(func=cmd_check_data)
+    compress = command(
+        "compress-episodes",
+        "rewrite recorded episode files with lossless compression (a recorder writes them raw)",
+    )
+    compress.add_argument("dir", help="folder of *.hdf5 episodes")
+    compress.add_argument("--lzf", action="store_true", help="lzf instead of gzip level 1")
+    compress.set_defaults(func=cmd_compress_episodes)
     _import_lerobot_parser(command)
     _hw_parsers(command)
     # Last, so that it lists every command the parser has.

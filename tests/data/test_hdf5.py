@@ -12,6 +12,7 @@ from tactile_zoo.data import (
     Episode,
     EpisodeDataset,
     EpisodeWriter,
+    compress_episode,
     episode_path,
     list_episodes,
     read_episode,
@@ -305,3 +306,34 @@ def test_an_interrupted_recording_is_kept_flagged_and_never_read_as_an_episode(
     empty = EpisodeWriter(episode_path(tmp_path, 2))
     assert empty.keep_partial("Ctrl-C") is None
     assert not empty.partial_path.exists()
+
+
+def test_compress_episode_rewrites_a_raw_file_losslessly(tmp_path: Path) -> None:
+    ep = _episode(t=9)
+    ep.images["wrist"][:] = 7  # compressible, so the file must shrink
+    path = write_episode(episode_path(tmp_path, 0), ep, compression=None)
+    raw_size = path.stat().st_size
+    assert compress_episode(path) == path
+    with h5py.File(path) as f:
+        assert f["observations/images/wrist"].compression == "gzip"
+    assert path.stat().st_size < raw_size
+    assert not list(tmp_path.glob("*.partial"))
+    back = read_episode(path)
+    for name in ep.images:
+        np.testing.assert_array_equal(back.images[name], ep.images[name])
+    for name in ep.tactile:
+        np.testing.assert_array_equal(back.tactile[name], ep.tactile[name])
+    np.testing.assert_array_equal(back.action, ep.action)
+    np.testing.assert_array_equal(back.gripper_closed, ep.gripper_closed)
+    assert (back.task, back.sensor_serials, back.fps) == (ep.task, ep.sensor_serials, ep.fps)
+
+
+def test_compress_episodes_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tactile_zoo.cli import main
+
+    for i in range(2):
+        write_episode(episode_path(tmp_path, i), _episode(seed=i), compression=None)
+    assert main(["compress-episodes", str(tmp_path), "--lzf"]) == 0
+    assert "2 episodes:" in capsys.readouterr().out
+    with h5py.File(episode_path(tmp_path, 1)) as f:
+        assert f["observations/tactile/left"].compression == "lzf"

@@ -53,6 +53,8 @@ def test_an_episode_holds_the_observed_frames_and_applied_actions(
         np.testing.assert_allclose(ages, 0.004, atol=1e-9)
     ep = read_episode(rec.path)  # type: ignore[arg-type]
     assert (len(ep), ep.fps, ep.task, ep.sensor_serials) == (12, 30.0, "peg", {"left": "D1"})
+    with h5py.File(rec.path) as f:  # raw frames: deflate does not fit in a control step
+        assert f["observations/images/wrist"].compression is None
     assert ep.tactile_color_order == spec.tactile_color_order
     # reset() served frame 0; the steps observe frames 1..12.
     np.testing.assert_array_equal(ep.images["wrist"], frames["images"]["wrist"][1:13])

@@ -5,6 +5,7 @@ from .episode import Episode
 from .hdf5 import (
     EpisodeInfo,
     EpisodeWriter,
+    compress_episode,
     episode_path,
     list_episodes,
     read_episode,
@@ -21,6 +22,7 @@ __all__ = [
     "EpisodeWriter",
     "GripperGatedSampler",
     "SyntheticScene",
+    "compress_episode",
     "episode_path",
     "list_episodes",
     "make_synthetic_episodes",

@@ -242,6 +242,23 @@ def episode_path(root: str | Path, index: int) -> Path:
     return Path(root) / f"episode_{index:06d}{EPISODE_SUFFIX}"
 
 
+def compress_episode(
+    path: str | Path, *, compression: Compression = "gzip", compression_opts: int | None = None
+) -> Path:
+    """Rewrite a finished episode file with ``compression`` (lossless), in place.
+
+    A recorder writes raw frames, since deflating four camera and DIGIT frames costs more than
+    a 33 ms control step on a small CPU; this compresses a recording afterwards. The episode
+    is read whole into memory and written through :func:`write_episode` (to ``.partial``,
+    then renamed), so an interruption leaves the original file intact.
+    """
+    path = Path(path)
+    episode = read_episode(path)
+    return write_episode(
+        path, episode, compression=compression, compression_opts=compression_opts, overwrite=True
+    )
+
+
 # --------------------------------------------------------------------------- step-by-step writer
 
 
@@ -473,6 +490,7 @@ __all__ = [
     "EpisodeFileError",
     "EpisodeInfo",
     "EpisodeWriter",
+    "compress_episode",
     "episode_path",
     "episode_read_errors",
     "list_episodes",

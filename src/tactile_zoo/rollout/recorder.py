@@ -136,7 +136,15 @@ class Recorder:
         drop_stale: Leave flagged steps out of the file (they are still stepped and reported).
         sensor_serials: Tactile sensor -> serial, stored in each file; default
             ``station.spec.extras["sensor_serials"]`` when present.
-        compression: ``"gzip"`` (default, level 1), ``"lzf"`` or ``None``.
+        compression: ``None`` (default: raw frames), ``"gzip"`` (level 1) or ``"lzf"``.
+            Raw because deflate may not fit in a control step: on the shared 2-core
+            development machine under load, four noisy synthetic 240x320 / 320x240 frames per
+            step took about 120 ms with gzip and 70 ms with lzf (HDF5 compresses when a chunk
+            leaves its cache, partly at close), 11 ms raw, and a full-size recording at 30 Hz
+            ran at 6 Hz with gzip (real DIGIT frames at a quiet moment: 4-5 ms per frame,
+            docs/data.md). Compress
+            finished files afterwards: :func:`tactile_zoo.data.compress_episode` or
+            ``tactile-zoo compress-episodes DIR``.
         clock: Time source; default the station's ``clock`` attribute if it has one (fakes and
             simulators), else the host's monotonic clock (the clock of the stream timestamps).
     """
@@ -151,7 +159,7 @@ class Recorder:
         max_age_s: float = 0.1,
         drop_stale: bool = True,
         sensor_serials: Mapping[str, str] | None = None,
-        compression: Compression = "gzip",
+        compression: Compression = None,
         clock: Clock | None = None,
     ) -> None:
         spec = getattr(station, "spec", None)
