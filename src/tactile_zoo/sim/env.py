@@ -1,0 +1,271 @@
+""":class:`SimStation`: the simulated FR3 station, a :class:`~tactile_zoo.rollout.Station`.
+
+``mode="fast"`` runs the whole control period in C: the arm's MJCF position servos plus
+gravity compensation track the joint targets, the finger servo the opening, and one
+``mj_step(model, data, SUBSTEPS)`` call advances a control step (sensors are switched off for
+all but the last substep, since only the last reading is used). Observations follow the
+station protocol: two RGB cameras, two DIGIT frames (:mod:`tactile_zoo.sim.digit`), the 7 joint
+positions + finger opening, and the gripper flag.
+
+Timestamps: ``clock="host"`` stamps each stream with ``time.monotonic_ns()`` when it was
+rendered, as a hardware station does; ``clock="sim"`` stamps the simulated time, so two runs
+from one seed give identical observations, timestamps included.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ..constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PREFIX
+from ..rollout.station import Observation, StationSpec, timestamp_key
+from ._gl import check_rendering, import_mujoco
+from .digit import DIGIT_SHAPE, DigitShader, winkler_depth
+from .physics import GelTouch, gel_touch
+from .scene import (
+    ARM_JOINTS,
+    CAMERAS,
+    CONTROL_HZ,
+    FINGERS,
+    GEL_HALF,
+    GRIPPER_MAX,
+    HOME_Q,
+    SUBSTEPS,
+    TAXEL_GRID,
+    Scene,
+    build_scene,
+    scene_option,
+)
+from .tasks import PressHold, Task, make_task
+
+#: ``mode`` values of :class:`SimStation` (the libfranka-protocol server mode is not built yet).
+MODES = ("fast",)
+CLOCKS = ("host", "sim")
+#: Largest joint change per control step (rad): 1.5 rad/s at 30 Hz.
+MAX_JOINT_STEP = 0.05
+MAX_GRIPPER_STEP = 0.01
+_TAXEL_AREA = (2 * GEL_HALF[1] / (TAXEL_GRID[0] - 1)) * (2 * GEL_HALF[2] / (TAXEL_GRID[1] - 1))
+
+
+class SimStation:
+    """The simulated FR3 + Franka Hand station with two cameras and two DIGITs.
+
+    Args:
+        task: A task name (:data:`tactile_zoo.sim.tasks.TASKS`) or a :class:`Task`.
+        seed: Seeds the first episode; each :meth:`reset` draws the next episode's seed from
+            it (``reset(seed=...)`` restarts the sequence).
+        cameras: Cameras to render (subset of ``("front", "wrist")``); ``()`` renders none.
+        camera_hw: Camera frame size ``(H, W)``.
+        tactile: Render the DIGIT frames (``False``: the observation has no tactile key).
+        fidelity: ``"fast"`` (collision meshes) or ``"full"`` (visual meshes) rendering.
+        mode: ``"fast"`` only.
+        clock: ``"host"`` or ``"sim"`` timestamps (see the module docstring).
+    """
+
+    def __init__(
+        self,
+        task: str | Task = "TouchSqueeze",
+        *,
+        seed: int = 0,
+        cameras: Sequence[str] = CAMERAS,
+        camera_hw: tuple[int, int] = (240, 320),
+        tactile: bool = True,
+        fidelity: str = "fast",
+        mode: str = "fast",
+        clock: str = "host",
+    ) -> None:
+        if mode not in MODES:
+            raise ValueError(f"SimStation: mode must be one of {MODES}, got {mode!r}")
+        if clock not in CLOCKS:
+            raise ValueError(f"SimStation: clock must be one of {CLOCKS}, got {clock!r}")
+        unknown = [c for c in cameras if c not in CAMERAS]
+        if unknown:
+            raise ValueError(f"SimStation: unknown cameras {unknown}; known: {CAMERAS}")
+        self._mj = mj = import_mujoco()
+        self.task = make_task(task) if isinstance(task, str) else task
+        self.scene: Scene = build_scene(self.task.add_objects, fidelity=fidelity)
+        self.task.bind(self.scene)
+        self.model = self.scene.model
+        self.data = mj.MjData(self.model)
+        self.clock = clock
+        self.cameras = tuple(cameras)
+        self.sensors = tuple(FINGERS) if tactile else ()
+        self._renderer = None
+        if self.cameras:
+            check_rendering(self.model)
+            self._renderer = mj.Renderer(self.model, *camera_hw)
+            self._option = scene_option(self.scene)
+        self._shaders = {s: DigitShader(seed=i) for i, s in enumerate(self.sensors)}
+        joints = [mj.mj_name2id(self.model, mj.mjtObj.mjOBJ_JOINT, n) for n in ARM_JOINTS]
+        low = [*self.model.jnt_range[joints, 0], 0.0]
+        high = [*self.model.jnt_range[joints, 1], GRIPPER_MAX]
+        self.spec = StationSpec(
+            cameras={c: (*camera_hw, 3) for c in self.cameras},
+            tactile={s: DIGIT_SHAPE for s in self.sensors},
+            state_names=(*(f"joint{i}" for i in range(1, 8)), "gripper_width"),
+            action_names=(*(f"joint{i}" for i in range(1, 8)), "gripper"),
+            action_low=tuple(float(v) for v in low),
+            action_high=tuple(float(v) for v in high),
+            max_step=(MAX_JOINT_STEP,) * 7 + (MAX_GRIPPER_STEP,),
+            control_hz=CONTROL_HZ,
+            tactile_color_order="BGR",
+            extras={"simulator": "mujoco", "task": self.task.name, "fidelity": fidelity},
+        )
+        self._low, self._high = np.array(low), np.array(high)
+        self._seeds = np.random.SeedSequence(seed)
+        self._episode_rng = np.random.default_rng(self._seeds)
+        self._action = np.array([*HOME_Q, GRIPPER_MAX])
+        self._touch: dict[str, GelTouch] | None = None
+        self._obs: dict[str, Any] | None = None
+        self.episode_seed = seed
+
+    # ------------------------------------------------------------------ Station protocol
+    def reset(self, seed: int | None = None) -> Observation:
+        """Start an episode (the task's start state, new hidden parameters) and observe it."""
+        mj, model, data, scene = self._mj, self.model, self.data, self.scene
+        if seed is not None:
+            self._episode_rng = np.random.default_rng(np.random.SeedSequence(seed))
+        self.episode_seed = int(self._episode_rng.integers(2**31))
+        rng = np.random.default_rng(self.episode_seed)
+        mj.mj_resetData(model, data)
+        data.qpos[scene.arm_qpos] = HOME_Q
+        data.qpos[scene.finger_qpos] = GRIPPER_MAX / 2
+        self.task.reset(scene, data, rng)
+        self._action = np.array([*HOME_Q, GRIPPER_MAX])
+        if isinstance(self.task, PressHold):
+            self._start_with_peg(rng)
+        self._write_ctrl(self._action)
+        mj.mj_forward(model, data)
+        for i, shader in enumerate(self._shaders.values()):
+            shader.reseed(self.episode_seed * 2 + i)
+        self._touch, self._obs = None, None
+        return self.observe()
+
+    def observe(self) -> Observation:
+        """The newest observation (rendered once per control step)."""
+        if self._obs is None:
+            self._obs = self._render()
+        return self._obs
+
+    def apply(self, action: np.ndarray) -> None:
+        """Track ``action`` (7 joint targets in rad + finger opening in m) for one control step."""
+        action = np.asarray(action, dtype=float)
+        if action.shape != (self.spec.action_dim,) or not np.isfinite(action).all():
+            raise ValueError(
+                f"SimStation.apply: expected a finite ({self.spec.action_dim},) action, got "
+                f"shape {action.shape}"
+            )
+        self._action = np.clip(action, self._low, self._high)
+        self._write_ctrl(self._action)
+        self._step_physics(SUBSTEPS)
+        self._touch, self._obs = None, None
+        self.task.update(self.scene, self.data, self.touch())
+
+    def hold(self) -> None:
+        """Keep the current joint positions and finger opening as the targets."""
+        q = self.data.qpos[self.scene.arm_qpos]
+        self._action = np.array([*q, self._action[-1]])
+        self._write_ctrl(self._action)
+
+    def close(self) -> None:
+        """Release the renderer."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # ------------------------------------------------------------------ simulator extras
+    def touch(self) -> dict[str, GelTouch]:
+        """What each gel feels now (privileged: the solver's contact forces)."""
+        if self._touch is None:
+            self._touch = gel_touch(self.scene, self.data)
+        return self._touch
+
+    @property
+    def action(self) -> np.ndarray:
+        """The current (clipped) absolute target."""
+        return self._action.copy()
+
+    @property
+    def qpos(self) -> np.ndarray:
+        return self.data.qpos[self.scene.arm_qpos].copy()
+
+    @property
+    def gripper_width(self) -> float:
+        return float(self.data.qpos[self.scene.finger_qpos].sum())
+
+    def stages(self) -> dict[str, bool]:
+        """The task's stage outcomes so far."""
+        return self.task.stages()
+
+    @property
+    def done(self) -> bool:
+        """The episode reached the task's horizon."""
+        return self.task._step >= self.task.horizon
+
+    def render_camera(self, camera: str) -> np.ndarray:
+        """``(H, W, 3)`` uint8 RGB frame of ``camera`` now."""
+        if self._renderer is None:
+            raise RuntimeError("SimStation was built with cameras=(): nothing to render")
+        self._renderer.update_scene(self.data, camera=camera, scene_option=self._option)
+        return self._renderer.render()
+
+    def tactile_frame(self, sensor: str) -> np.ndarray:
+        """``(320, 240, 3)`` uint8 BGR DIGIT frame of ``sensor`` now."""
+        adr, n = self.scene.tactile_adr[sensor]
+        grid = self.data.sensordata[adr : adr + TAXEL_GRID[0] * TAXEL_GRID[1]]
+        depth = winkler_depth(
+            grid.reshape(TAXEL_GRID[1], TAXEL_GRID[0]),
+            self.touch()[sensor].normal,
+            area=_TAXEL_AREA,
+        )
+        return self._shaders[sensor].render(depth)
+
+    # ------------------------------------------------------------------ internals
+    def _write_ctrl(self, action: np.ndarray) -> None:
+        self.data.ctrl[self.scene.arm_actuators] = action[:7]
+        self.data.ctrl[self.scene.gripper_actuator] = action[7] / 2
+
+    def _step_physics(self, n: int) -> None:
+        mj, model = self._mj, self.model
+        flag = int(mj.mjtDisableBit.mjDSBL_SENSOR)
+        model.opt.disableflags |= flag
+        if n > 1:
+            mj.mj_step(model, self.data, n - 1)
+        model.opt.disableflags &= ~flag
+        mj.mj_step(model, self.data)
+
+    def _start_with_peg(self, rng: np.random.Generator) -> None:
+        from .ik import TcpIK
+
+        task = self.task
+        assert isinstance(task, PressHold)
+        xy = task.platen_xy(self.scene)
+        tcp = np.array([*xy, task.TOP + task.PEG[2] + 0.04])
+        q = TcpIK(self.scene).solve(np.array(HOME_Q), tcp)
+        self.data.qpos[self.scene.arm_qpos] = q
+        self._mj.mj_forward(self.model, self.data)
+        task.place_peg(self.data, self.data.site_xpos[self.scene.tcp_site].copy())
+        self._action = np.array([*q, 0.0])
+        self._write_ctrl(self._action)
+        self._step_physics(int(0.3 / self.model.opt.timestep))
+
+    def _stamp(self) -> int:
+        if self.clock == "sim":
+            return int(round(self.data.time * 1e9))
+        return time.monotonic_ns()
+
+    def _render(self) -> dict[str, Any]:
+        obs: dict[str, Any] = {}
+        for camera in self.cameras:
+            obs[CAMERA_PREFIX + camera] = self.render_camera(camera)
+            obs[timestamp_key(f"images.{camera}")] = self._stamp()
+        for sensor in self.sensors:
+            obs[TACTILE_PREFIX + sensor] = self.tactile_frame(sensor)
+            obs[timestamp_key(f"tactile.{sensor}")] = self._stamp()
+        obs[STATE_KEY] = np.array([*self.qpos, self.gripper_width], dtype=np.float32)
+        obs[timestamp_key("state")] = self._stamp()
+        obs[GRIPPER_CLOSED_KEY] = bool(self._action[-1] < GRIPPER_MAX / 2)
+        return obs
