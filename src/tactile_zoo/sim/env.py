@@ -248,7 +248,7 @@ class SimStation:
         self.data.qpos[self.scene.arm_qpos] = q
         self._mj.mj_forward(self.model, self.data)
         task.place_peg(self.data, self.data.site_xpos[self.scene.tcp_site].copy())
-        self._action = np.array([*q, 0.0])
+        self._action = np.array([*q, task.HOLD_WIDTH])
         self._write_ctrl(self._action)
         self._step_physics(int(0.3 / self.model.opt.timestep))
 

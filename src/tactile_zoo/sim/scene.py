@@ -59,7 +59,7 @@ _GEL_POS = (0.0, 0.0055, 0.0445)
 # y = finger x (across), z = -finger z (along).
 _GEL_XYAXES = ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0))
 # Stiff gel (direct stiffness/damping) with full friction: soft gels let every object slip.
-GEL_SOLREF = (-20000.0, -100.0)
+GEL_SOLREF = (-20000.0, -300.0)
 GEL_SOLIMP = (0.99, 0.99, 0.001, 0.5, 2.0)
 GEL_FRICTION = (1.5, 0.005, 0.0001)
 # Finger servo on the split tendon (tendon = mean finger opening): per-finger stiffness kp/4.

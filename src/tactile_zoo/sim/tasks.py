@@ -45,6 +45,7 @@ class Task:
     name: str = field(init=False, default="")
     params: dict[str, float] = field(init=False, default_factory=dict)
     reached: dict[str, int] = field(init=False, default_factory=dict)
+    info: dict[str, float] = field(init=False, default_factory=dict)
 
     def add_objects(self, spec: Any) -> None:
         """Add the task's bodies to the MjSpec (before compiling)."""
@@ -56,6 +57,7 @@ class Task:
     def reset(self, scene: Scene, data: Any, rng: np.random.Generator) -> None:
         """Place the objects and draw the hidden parameters for one episode."""
         self.reached = {}
+        self.info = {}
         self._in_window = 0
         self._step = 0
 
@@ -131,13 +133,13 @@ class TouchSqueeze(Task):
                 axis=[0, sign, 0],
                 range=[-self.TRAVEL, 0.0],
                 stiffness=1000.0,
-                damping=2.0,
+                damping=25.0,
             )
             plate.add_geom(
                 name=f"plate_{side}",
                 type=mj.mjtGeom.mjGEOM_BOX,
                 size=[cx, self.PLATE, cz - 0.002],
-                mass=0.01,
+                mass=0.05,
                 rgba=[0.85, 0.55, 0.2, 1],
                 friction=[1.5, 0.005, 0.0001],
             )
@@ -182,6 +184,7 @@ class TouchSqueeze(Task):
         self._mark("task_completion", self._in_window >= self.hold_steps)
         lifted = pos[2] - self._rest_z >= self.lift and all(holds)
         if self._step >= self.horizon:
+            self.info = {"lift": float(pos[2] - self._rest_z), "max_force": self._max_force}
             self._mark("task_termination", lifted and self._max_force <= self.crush)
 
 
@@ -206,6 +209,8 @@ class PressHold(Task):
     name: str = field(init=False, default="PressHold")
 
     PEG = (0.012, 0.01, 0.04)
+    #: Finger opening the hand holds the peg with (m): 6 mm of squeeze, ~15 N per finger.
+    HOLD_WIDTH = 0.006
     PLATEN = (0.04, 0.04, 0.008)
     PLATEN_XY = (TABLE_CENTRE[0] - 0.05, 0.0)
     #: Platen top height at rest (m) and travel (m).
@@ -246,7 +251,7 @@ class PressHold(Task):
             name="peg",
             type=mj.mjtGeom.mjGEOM_BOX,
             size=list(self.PEG),
-            mass=0.05,
+            mass=0.2,
             rgba=[0.8, 0.3, 0.3, 1],
             friction=[1.5, 0.005, 0.0001],
         )
@@ -299,6 +304,7 @@ class PressHold(Task):
         self._in_window = self._in_window + 1 if in_window else 0
         self._mark("task_completion", self._in_window >= self.hold_steps)
         if self._step >= self.horizon:
+            self.info = {"in_hand": bool(in_hand), "platen_force": force}
             self._mark("task_termination", in_hand and force < 0.1)
 
 

@@ -1,0 +1,91 @@
+"""Gates of the sim tasks: the scripted expert with touch must succeed in >= 95% of seeded
+episodes, the same expert blind to touch in <= 50%.
+
+    PYTHONPATH=src python benchmarks/sim_gates.py --episodes 100 --workers 2 \
+        --out benchmarks/results/sim_gates.json
+
+Runs without rendering (the experts read the simulator, not the images), one process per
+(task, expert) share of the episodes; episode ``i`` uses seed ``i`` for both experts, so they
+meet the same hidden stiffnesses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def run_share(task: str, touch: bool, seeds: list[int]) -> list[dict]:
+    from tactile_zoo.sim.env import SimStation
+    from tactile_zoo.sim.experts import make_expert
+
+    station = SimStation(task, cameras=(), tactile=False)
+    expert = make_expert(station, touch=touch)
+    rows = []
+    for seed in seeds:
+        obs = station.reset(seed=seed)
+        expert.reset(obs)
+        while not station.done:
+            station.apply(expert(obs))
+            obs = station.observe()
+        rows.append(
+            {
+                "seed": seed,
+                "stages": station.stages(),
+                "params": dict(station.task.params),
+                "info": dict(station.task.info),
+            }
+        )
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--tasks", nargs="+", default=["TouchSqueeze", "PressHold"])
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args(argv)
+    from tactile_zoo.sim.tasks import STAGES
+
+    jobs = []
+    start = time.perf_counter()
+    with ProcessPoolExecutor(args.workers) as pool:
+        for task in args.tasks:
+            for touch in (True, False):
+                for k in range(args.workers):
+                    seeds = list(range(k, args.episodes, args.workers))
+                    jobs.append(((task, touch), pool.submit(run_share, task, touch, seeds)))
+        results: dict[tuple[str, bool], list[dict]] = {}
+        for key, job in jobs:
+            results.setdefault(key, []).extend(job.result())
+    report = {"episodes": args.episodes, "seconds": round(time.perf_counter() - start, 1)}
+    for (task, touch), rows in results.items():
+        rows.sort(key=lambda r: r["seed"])
+        stage_rate = {s: sum(r["stages"][s] for r in rows) / len(rows) for s in STAGES}
+        name = f"{task}/{'touch' if touch else 'blind'}"
+        report[name] = {"success": stage_rate[STAGES[-1]], "stages": stage_rate, "episodes": rows}
+        sys.stdout.write(f"{name:24s} success {stage_rate[STAGES[-1]]:.2f}  {stage_rate}\n")
+    gates = {}
+    for task in args.tasks:
+        gates[task] = {
+            "expert >= 0.95": report[f"{task}/touch"]["success"] >= 0.95,
+            "blind <= 0.50": report[f"{task}/blind"]["success"] <= 0.50,
+        }
+    report["gates"] = gates
+    sys.stdout.write(json.dumps(gates) + "\n")
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report, indent=1) + "\n")
+    return 0 if all(all(g.values()) for g in gates.values()) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

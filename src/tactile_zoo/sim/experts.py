@@ -1,0 +1,169 @@
+"""Scripted experts for the sim tasks, with and without touch.
+
+An expert is an action source for the :class:`~tactile_zoo.rollout.Recorder`: ``reset(obs)``
+at the start of an episode, then ``expert(obs)`` returns the next absolute action. It moves the
+TCP with damped least-squares IK and reads the object and platen positions from the
+simulator (what a camera shows). What it may not see is the hidden stiffness:
+
+- ``touch=True`` closes the force loop on what the gels feel (the solver's contact forces
+  on the gels, the quantity the DIGIT images are shaded from);
+- ``touch=False`` is the same script, open loop: it squeezes or presses by the amount that is
+  right for the task's nominal (geometric-mean) stiffness, as a touch-blind policy must.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..rollout.station import Observation
+from .env import SimStation
+from .ik import TcpIK
+from .scene import GRIPPER_MAX
+from .tasks import PressHold, TouchSqueeze
+
+#: Largest TCP move per control step (m): 0.18 m/s at 30 Hz.
+FAST = 0.006
+SLOW = 0.002
+
+
+class _Expert:
+    def __init__(self, station: SimStation, *, touch: bool = True) -> None:
+        self.station = station
+        self.touch = touch
+        self.ik = TcpIK(station.scene)
+
+    def reset(self, obs: Observation) -> None:
+        st = self.station
+        self._q = st.action[:7]
+        self._grip = float(st.action[7])
+        self._tcp = st.data.site_xpos[st.scene.tcp_site].copy()
+        self._t = 0
+        self._phase = "start"
+        self._phase_t = 0
+
+    def _goto(self, target: np.ndarray, speed: float) -> bool:
+        """Step the TCP towards ``target``; True once there."""
+        delta = np.asarray(target, float) - self._tcp
+        dist = float(np.linalg.norm(delta))
+        self._tcp = self._tcp + (delta if dist <= speed else delta * speed / dist)
+        self._q = self.ik.solve(self._q, self._tcp)
+        return dist <= speed
+
+    def _set(self, phase: str) -> None:
+        self._phase, self._phase_t = phase, 0
+
+    def _action(self) -> np.ndarray:
+        self._t += 1
+        self._phase_t += 1
+        return np.array([*self._q, float(np.clip(self._grip, 0.0, GRIPPER_MAX))])
+
+
+class SqueezeExpert(_Expert):
+    """Approach, grasp, squeeze into the force window, hold, lift (:class:`TouchSqueeze`).
+
+    ``nominal_stiffness``: effective gripper-block stiffness per finger (N/m) the touch-blind
+    expert assumes, calibrated at the geometric mean of the task's stiffness range.
+    """
+
+    nominal_stiffness = 900.0
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        st = self.station
+        task = st.task
+        assert isinstance(task, TouchSqueeze)
+        obj = task.object_position(st.data)
+        target_f = float(np.mean(task.window))
+        if self._phase == "start":
+            self._set("approach")
+        if self._phase == "approach":
+            if self._goto([obj[0], obj[1], obj[2] + 0.12], FAST):
+                self._set("descend")
+        elif self._phase == "descend":
+            if self._goto([obj[0], obj[1], obj[2] + 0.004], FAST):
+                self._set("close")
+        elif self._phase == "close":
+            width = 2 * (task.CORE[1] + 2 * task.PLATE)
+            if self.touch:
+                force = min(t.normal for t in st.touch().values())
+                if force < 0.3:
+                    self._grip -= 0.002
+                else:
+                    self._grip -= float(np.clip((target_f - force) * 4e-4, -3e-4, 3e-4))
+                ok = abs(force - target_f) < 0.25 * (task.window[1] - task.window[0])
+                self._settled = getattr(self, "_settled", 0) + 1 if ok else 0
+                if self._settled >= task.hold_steps + 8:
+                    self._set("lift")
+            else:
+                goal = width - 2 * target_f / self.nominal_stiffness
+                self._grip = max(goal, self._grip - 0.002)
+                if self._phase_t >= task.hold_steps + 25:
+                    self._set("lift")
+        elif self._phase == "lift":
+            self._goto([self._tcp[0], self._tcp[1], obj[2] + 0.004 + task.lift + 0.03], SLOW)
+        return self._action()
+
+    def reset(self, obs: Observation) -> None:
+        super().reset(obs)
+        self._grip = GRIPPER_MAX
+        self._settled = 0
+
+
+class PressExpert(_Expert):
+    """Lower the grasped peg onto the platen, press into the force window, hold, lift
+    (:class:`PressHold`).
+
+    ``nominal_stiffness``: platen stiffness (N/m) the touch-blind expert assumes.
+    """
+
+    nominal_stiffness = 1000.0
+
+    def reset(self, obs: Observation) -> None:
+        super().reset(obs)
+        self._baseline = self._press_z()
+        self._settled = 0
+
+    def _press_z(self) -> float:
+        return float(sum(t.force[2] for t in self.station.touch().values()))
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        st = self.station
+        task = st.task
+        assert isinstance(task, PressHold)
+        target_f = float(np.mean(task.window))
+        peg_bottom = st.data.xpos[task._peg_body][2] - task.PEG[2]
+        gap = peg_bottom - task.TOP
+        if self._phase == "start":
+            self._start_z = float(self._tcp[2])
+            self._set("descend")
+        if self._phase == "descend":
+            if self._goto([*self._tcp[:2], self._tcp[2] - gap + 0.003], FAST):
+                self._contact_z = float(self._tcp[2]) - 0.003
+                self._set("press")
+        elif self._phase == "press":
+            if self.touch:
+                force = self._press_z() - self._baseline
+                step = float(np.clip((target_f - force) * 2e-4, -5e-4, 5e-4))
+                self._goto([*self._tcp[:2], self._tcp[2] - step], 1.0)
+                ok = abs(force - target_f) < 0.25 * (task.window[1] - task.window[0])
+                self._settled = self._settled + 1 if ok else 0
+                if self._settled >= task.hold_steps + 8:
+                    self._set("lift")
+            else:
+                goal = self._contact_z - target_f / self.nominal_stiffness
+                self._goto([*self._tcp[:2], goal], 5e-4)
+                if self._phase_t >= task.hold_steps + 30:
+                    self._set("lift")
+        elif self._phase == "lift":
+            self._goto([*self._tcp[:2], self._start_z], SLOW)
+        return self._action()
+
+
+def make_expert(station: SimStation, *, touch: bool = True) -> Any:
+    """The scripted expert of ``station``'s task."""
+    if isinstance(station.task, TouchSqueeze):
+        return SqueezeExpert(station, touch=touch)
+    if isinstance(station.task, PressHold):
+        return PressExpert(station, touch=touch)
+    raise KeyError(f"no scripted expert for task {station.task.name!r}")
