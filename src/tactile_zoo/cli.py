@@ -373,6 +373,9 @@ def make_parser() -> argparse.ArgumentParser:
     )
     check.set_defaults(func=cmd_check_data)
     _import_lerobot_parser(command)
+    from .sim.cli import add_parser as add_sim_parser  # mujoco itself is imported on use
+
+    add_sim_parser(command)
     # Last, so that it lists every command the parser has.
     parser.description = "Touch for robot-learning policies.\n\n" + textwrap.fill(
         "commands: " + ", ".join(sub.choices), 78, break_on_hyphens=False

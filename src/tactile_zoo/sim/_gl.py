@@ -10,6 +10,8 @@ error naming the Debian packages that provide it.
 from __future__ import annotations
 
 import ctypes.util
+import importlib
+import importlib.util
 import os
 import sys
 from types import ModuleType
@@ -61,14 +63,28 @@ def import_mujoco() -> ModuleType:
     return mujoco
 
 
+def preload_llvm_users() -> None:
+    """Load triton's native library (if triton is installed) before the first GL context.
+
+    Mesa's llvmpipe (under both EGL and OSMesa) loads its own LLVM; triton's ``libtriton.so``
+    bundles another, and loading it *after* Mesa's crashes the process (a segfault on
+    ``import torchvision.ops``, which imports triton through ``torch._dynamo``). Loaded first,
+    the two coexist. Costs about 0.5 s once, only where triton is installed.
+    """
+    if "triton._C.libtriton" in sys.modules or importlib.util.find_spec("triton") is None:
+        return
+    importlib.import_module("triton._C.libtriton")
+
+
 def check_rendering(model: object) -> None:
     """Create and release a 1x1 offscreen renderer on ``model``; raise a clear error if the
-    backend cannot render.
+    backend cannot render. Calls :func:`preload_llvm_users` first.
 
     Raises:
         RuntimeError: naming the backend tried and the packages to install.
     """
     mujoco = import_mujoco()
+    preload_llvm_users()
     backend = os.environ.get("MUJOCO_GL", "?")
     try:
         renderer = mujoco.Renderer(model, 1, 1)

@@ -162,7 +162,9 @@ class DigitShader:
         terms[..., 3] = flat
         change = (terms.reshape(-1, 4) @ self._mix).reshape(*gx.shape, 3)
         y0, y1, x0, x1 = 2 * r0, 2 * r1, 2 * c0, 2 * c1
-        change = cv2.resize(change, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
+        change = np.asarray(
+            cv2.resize(change, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR), np.float32
+        )
         # Adding into uint8 saturates at 0 and 255.
         out[y0:y1, x0:x1] = cv2.add(change, self._bank_f32[pick][y0:y1, x0:x1], dtype=cv2.CV_8U)
         return out

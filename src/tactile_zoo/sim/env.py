@@ -7,20 +7,23 @@ all but the last substep, since only the last reading is used). Observations fol
 station protocol: two RGB cameras, two DIGIT frames (:mod:`tactile_zoo.sim.digit`), the 7 joint
 positions + finger opening, and the gripper flag.
 
-Timestamps: ``clock="host"`` stamps each stream with ``time.monotonic_ns()`` when it was
-rendered, as a hardware station does; ``clock="sim"`` stamps the simulated time, so two runs
-from one seed give identical observations, timestamps included.
+Time: with ``clock="sim"`` (default) the station's :attr:`SimStation.clock` is a
+:class:`SimClock` on the simulated time, which the
+:class:`~tactile_zoo.rollout.Recorder` and :class:`~tactile_zoo.rollout.PolicyRunner` pick up:
+they then run as fast as the CPU allows, every stream is stamped with the simulated time, and
+two runs from one seed give identical observations, timestamps included. ``clock="host"``
+stamps ``time.monotonic_ns()`` and paces at real time, as a hardware station does.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from ..constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PREFIX
+from ..rollout.clock import Clock, MonotonicClock
 from ..rollout.station import Observation, StationSpec, timestamp_key
 from ._gl import check_rendering, import_mujoco
 from .digit import DIGIT_SHAPE, DigitShader, winkler_depth
@@ -39,7 +42,7 @@ from .scene import (
     build_scene,
     scene_option,
 )
-from .tasks import PressHold, Task, make_task
+from .tasks import Task, make_task
 
 #: ``mode`` values of :class:`SimStation` (the libfranka-protocol server mode is not built yet).
 MODES = ("fast",)
@@ -48,6 +51,26 @@ CLOCKS = ("host", "sim")
 MAX_JOINT_STEP = 0.05
 MAX_GRIPPER_STEP = 0.01
 _TAXEL_AREA = (2 * GEL_HALF[1] / (TAXEL_GRID[0] - 1)) * (2 * GEL_HALF[2] / (TAXEL_GRID[1] - 1))
+
+
+class SimClock:
+    """The simulated time of a :class:`SimStation` as a :class:`~tactile_zoo.rollout.Clock`:
+    it moves only when the station steps (``sleep`` does nothing), and keeps increasing across
+    episodes."""
+
+    def __init__(self, station: SimStation) -> None:
+        self._station = station
+        self._offset_ns = 0
+
+    def now_ns(self) -> int:
+        return self._offset_ns + int(round(self._station.data.time * 1e9))
+
+    def sleep(self, seconds: float) -> None:
+        """Nothing: simulated time advances by stepping, not by waiting."""
+
+    def new_episode(self) -> None:
+        """Keep the clock monotonic across the reset that sets the simulated time to 0."""
+        self._offset_ns = self.now_ns() + 1
 
 
 class SimStation:
@@ -62,7 +85,7 @@ class SimStation:
         tactile: Render the DIGIT frames (``False``: the observation has no tactile key).
         fidelity: ``"fast"`` (collision meshes) or ``"full"`` (visual meshes) rendering.
         mode: ``"fast"`` only.
-        clock: ``"host"`` or ``"sim"`` timestamps (see the module docstring).
+        clock: ``"sim"`` or ``"host"`` time (see the module docstring).
     """
 
     def __init__(
@@ -75,7 +98,7 @@ class SimStation:
         tactile: bool = True,
         fidelity: str = "fast",
         mode: str = "fast",
-        clock: str = "host",
+        clock: str = "sim",
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"SimStation: mode must be one of {MODES}, got {mode!r}")
@@ -90,7 +113,7 @@ class SimStation:
         self.task.bind(self.scene)
         self.model = self.scene.model
         self.data = mj.MjData(self.model)
-        self.clock = clock
+        self.clock: Clock = SimClock(self) if clock == "sim" else MonotonicClock()
         self.cameras = tuple(cameras)
         self.sensors = tuple(FINGERS) if tactile else ()
         self._renderer = None
@@ -130,13 +153,16 @@ class SimStation:
             self._episode_rng = np.random.default_rng(np.random.SeedSequence(seed))
         self.episode_seed = int(self._episode_rng.integers(2**31))
         rng = np.random.default_rng(self.episode_seed)
+        if isinstance(self.clock, SimClock):
+            self.clock.new_episode()
         mj.mj_resetData(model, data)
         data.qpos[scene.arm_qpos] = HOME_Q
         data.qpos[scene.finger_qpos] = GRIPPER_MAX / 2
         self.task.reset(scene, data, rng)
         self._action = np.array([*HOME_Q, GRIPPER_MAX])
-        if isinstance(self.task, PressHold):
-            self._start_with_peg(rng)
+        start = self.task.in_hand_start(scene)
+        if start is not None:
+            self._start_in_hand(*start)
         self._write_ctrl(self._action)
         mj.mj_forward(model, data)
         for i, shader in enumerate(self._shaders.values()):
@@ -237,25 +263,21 @@ class SimStation:
         model.opt.disableflags &= ~flag
         mj.mj_step(model, self.data)
 
-    def _start_with_peg(self, rng: np.random.Generator) -> None:
+    def _start_in_hand(self, tcp: np.ndarray, width: float) -> None:
+        # The arm at ``tcp`` (IK from home), the object between the fingertips, then 0.3 s
+        # of physics to let the fingers close on it.
         from .ik import TcpIK
 
-        task = self.task
-        assert isinstance(task, PressHold)
-        xy = task.platen_xy(self.scene)
-        tcp = np.array([*xy, task.TOP + task.PEG[2] + 0.04])
         q = TcpIK(self.scene).solve(np.array(HOME_Q), tcp)
         self.data.qpos[self.scene.arm_qpos] = q
         self._mj.mj_forward(self.model, self.data)
-        task.place_peg(self.data, self.data.site_xpos[self.scene.tcp_site].copy())
-        self._action = np.array([*q, task.HOLD_WIDTH])
+        self.task.place_in_hand(self.data, self.data.site_xpos[self.scene.tcp_site].copy())
+        self._action = np.array([*q, width])
         self._write_ctrl(self._action)
         self._step_physics(int(0.3 / self.model.opt.timestep))
 
     def _stamp(self) -> int:
-        if self.clock == "sim":
-            return int(round(self.data.time * 1e9))
-        return time.monotonic_ns()
+        return self.clock.now_ns()
 
     def _render(self) -> dict[str, Any]:
         obs: dict[str, Any] = {}

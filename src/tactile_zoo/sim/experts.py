@@ -13,6 +13,7 @@ simulator (what a camera shows). What it may not see is the hidden stiffness:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -21,7 +22,7 @@ from ..rollout.station import Observation
 from .env import SimStation
 from .ik import TcpIK
 from .scene import GRIPPER_MAX
-from .tasks import PressHold, TouchSqueeze
+from .tasks import PressHold, TouchSqueeze, Wipe
 
 #: Largest TCP move per control step (m): 0.18 m/s at 30 Hz.
 FAST = 0.006
@@ -43,7 +44,7 @@ class _Expert:
         self._phase = "start"
         self._phase_t = 0
 
-    def _goto(self, target: np.ndarray, speed: float) -> bool:
+    def _goto(self, target: Sequence[float] | np.ndarray, speed: float) -> bool:
         """Step the TCP towards ``target``; True once there."""
         delta = np.asarray(target, float) - self._tcp
         dist = float(np.linalg.norm(delta))
@@ -160,10 +161,98 @@ class PressExpert(_Expert):
         return self._action()
 
 
+class WipeExpert(_Expert):
+    """Move the grasped sponge over the stain's first row, lower it, press into the force
+    window, wipe a stroke across the stain, shift to the second row, wipe back, lift
+    (:class:`Wipe`).
+
+    With touch the press depth follows the force the gels feel (regulated through the
+    strokes); blind, the TCP target goes to ``blind_offset`` from the estimated contact height
+    and stays there. Nothing in :class:`Wipe` is hidden, so one offset serves every episode:
+    it is the mean target the touch expert settled at while stroking, over seeds 0-3.
+    """
+
+    blind_offset = 0.0049
+    #: Stroke speed (m per control step) and the strokes' rows relative to the stain (m).
+    STROKE = 0.002
+    ROWS = (-0.005, 0.005)
+    #: How far a stroke runs past the stain's edge (m).
+    OVERRUN = 0.003
+
+    def reset(self, obs: Observation) -> None:
+        super().reset(obs)
+        self._baseline = self._press_z()
+        self._settled = 0
+        self._row = 0
+
+    def _press_z(self) -> float:
+        return float(sum(t.force[2] for t in self.station.touch().values()))
+
+    def _depth_step(self, target_f: float) -> float:
+        """The TCP height for this step: force feedback with touch, a fixed depth blind."""
+        if self.touch:
+            force = self._press_z() - self._baseline
+            step = float(np.clip((target_f - force) * 2e-4, -5e-4, 5e-4))
+            return float(self._tcp[2] - step)
+        goal = self._contact_z + self.blind_offset
+        return float(self._tcp[2] + np.clip(goal - self._tcp[2], -5e-4, 5e-4))
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        st = self.station
+        task = st.task
+        assert isinstance(task, Wipe)
+        target_f = float(np.mean(task.window))
+        stain = task.stain_xy()
+        x0, x1 = stain[0] - task.STAIN[0], stain[0] + task.STAIN[0]
+        bottom = task.sponge_position(st.data)[2] - task.SPONGE[2]
+        gap = bottom - task.board_top
+        if self._phase == "start":
+            self._start_z = float(self._tcp[2])
+            self._set("approach")
+        if self._phase == "approach":
+            target = [x0, stain[1] + self.ROWS[0], self._tcp[2] - gap + 0.02]
+            if self._goto(target, FAST):
+                self._set("descend")
+        elif self._phase == "descend":
+            # Slowly, and the last 5 mm at the press rate: the servos lag the target, and a fast
+            # stop on a rigid board overshoots into a force spike.
+            if self._goto([*self._tcp[:2], self._tcp[2] - gap + 0.005], SLOW):
+                self._contact_z = float(self._tcp[2]) - 0.005
+                self._set("press")
+        elif self._phase == "press":
+            self._goto([*self._tcp[:2], self._depth_step(target_f)], 1.0)
+            force = self._press_z() - self._baseline
+            ok = abs(force - target_f) < 0.25 * (task.window[1] - task.window[0])
+            self._settled = self._settled + 1 if ok else 0
+            if self._settled >= 6 or (not self.touch and self._phase_t >= 20):
+                self._set("stroke")
+        elif self._phase in ("stroke", "shift"):
+            row = (self._row + 1) // 2
+            if self._phase == "shift":
+                end = [self._tcp[0], stain[1] + self.ROWS[row]]
+            else:
+                end = [x1 + self.OVERRUN if row % 2 == 0 else x0 - self.OVERRUN, self._tcp[1]]
+            delta = np.asarray(end) - self._tcp[:2]
+            dist = float(np.linalg.norm(delta))
+            xy = self._tcp[:2] + (delta if dist <= self.STROKE else delta * self.STROKE / dist)
+            self._goto([*xy, self._depth_step(target_f)], 1.0)
+            if dist <= self.STROKE:
+                self._row += 1
+                if self._row >= 2 * len(self.ROWS) - 1:
+                    self._set("lift")
+                else:
+                    self._set("shift" if self._row % 2 else "stroke")
+        elif self._phase == "lift":
+            self._goto([*self._tcp[:2], self._start_z], SLOW)
+        return self._action()
+
+
 def make_expert(station: SimStation, *, touch: bool = True) -> Any:
     """The scripted expert of ``station``'s task."""
     if isinstance(station.task, TouchSqueeze):
         return SqueezeExpert(station, touch=touch)
     if isinstance(station.task, PressHold):
         return PressExpert(station, touch=touch)
+    if isinstance(station.task, Wipe):
+        return WipeExpert(station, touch=touch)
     raise KeyError(f"no scripted expert for task {station.task.name!r}")

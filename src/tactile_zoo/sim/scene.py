@@ -91,7 +91,9 @@ def franky_sim_assets() -> Path:
     return assets
 
 
-def taxel_vertices(half: tuple[float, float, float] = GEL_HALF, grid: tuple[int, int] = TAXEL_GRID):
+def taxel_vertices(
+    half: tuple[float, float, float] = GEL_HALF, grid: tuple[int, int] = TAXEL_GRID
+) -> np.ndarray:
     """Taxel mesh of a gel: a ``grid = (ny, nz)`` lattice on the sensing face ``x = -half[0]``
     plus the four corners of the back face, ``(ny * nz + 4, 3)`` float64.
 

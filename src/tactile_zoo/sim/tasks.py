@@ -1,8 +1,11 @@
-"""Touch-dependent tasks: objects, hidden parameters, and detectors of the paper's five stages.
+"""The sim tasks: objects, hidden parameters, and detectors of the paper's five stages.
 
-Each task hides a parameter that decides the outcome and that no camera can see before the
-contact (a stiffness: two objects that look the same need different squeezes or presses). A
-task tracks its stages step by step, so every rollout yields stage-wise outcomes:
+:class:`TouchSqueeze` and :class:`PressHold` need touch: each hides a parameter that decides
+the outcome and that no camera can see before the contact (a stiffness: two objects that look
+the same need different squeezes or presses). :class:`Wipe` is the visually guided contact
+task, close to the study's: the cameras show where the stain is, the press must stay in a
+force window while wiping. A task tracks its stages step by step, so every rollout yields
+stage-wise outcomes:
 
 1. ``initialisation``: the robot reached its start configuration over the object;
 2. ``grasp``: both gels hold the object;
@@ -16,6 +19,7 @@ Thresholds were calibrated in this simulator (its friction is about 3x below nom
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -60,12 +64,33 @@ class Task:
         self.info = {}
         self._in_window = 0
         self._step = 0
+        self._hold_offset: float | None = None
 
     def update(self, scene: Scene, data: Any, touch: dict[str, GelTouch]) -> None:
         """Advance the stage detectors by one control step."""
         self._step += 1
 
-    def _mark(self, stage: str, condition: bool) -> None:
+    def in_hand_start(self, scene: Scene) -> tuple[np.ndarray, float] | None:
+        """Where an episode that starts with an object in the closed hand begins: the TCP
+        position (3,) and the finger opening (m); ``None`` (default) starts at home, open."""
+        return None
+
+    def place_in_hand(self, data: Any, tcp: np.ndarray) -> None:
+        """Put the in-hand object between the fingertips at ``tcp`` (tasks whose
+        :meth:`in_hand_start` is not ``None``)."""
+
+    def _held(
+        self, scene: Scene, data: Any, touch: dict[str, GelTouch], body: int, geom: int
+    ) -> bool:
+        """Whether both gels touch ``geom`` and its ``body`` has not slipped more than 1 cm
+        along the hand since the first call of the episode (for tasks started in hand)."""
+        offset = float(data.site_xpos[scene.tcp_site][2] - data.xpos[body][2])
+        if self._hold_offset is None:
+            self._hold_offset = offset
+        touching = all(geom in t.geoms for t in touch.values())
+        return touching and abs(offset - self._hold_offset) < 0.01
+
+    def _mark(self, stage: str, condition: bool | np.bool_) -> None:
         i = STAGES.index(stage)
         if condition and stage not in self.reached and all(s in self.reached for s in STAGES[:i]):
             self.reached[stage] = self._step
@@ -77,6 +102,17 @@ class Task:
     @property
     def success(self) -> bool:
         return STAGES[-1] in self.reached
+
+
+def _add_free_box(
+    spec: Any, name: str, half: Sequence[float], pos: Sequence[float], **geom: Any
+) -> None:
+    """A free-floating box body ``name`` with one geom of the same name (``geom``: mass,
+    rgba, friction)."""
+    mj = import_mujoco()
+    body = spec.worldbody.add_body(name=name, pos=list(pos))
+    body.add_freejoint(name=f"{name}_free")
+    body.add_geom(name=name, type=mj.mjtGeom.mjGEOM_BOX, size=list(half), **geom)
 
 
 def _free_joint_qpos(model: Any, body: int) -> int:
@@ -245,12 +281,11 @@ class PressHold(Task):
             mass=0.05,
             rgba=[0.25, 0.6, 0.35, 1],
         )
-        peg = spec.worldbody.add_body(name="peg", pos=[0.3, 0.3, self.PEG[2]])
-        peg.add_freejoint(name="peg_free")
-        peg.add_geom(
-            name="peg",
-            type=mj.mjtGeom.mjGEOM_BOX,
-            size=list(self.PEG),
+        _add_free_box(
+            spec,
+            "peg",
+            self.PEG,
+            [0.3, 0.3, self.PEG[2]],
             mass=0.2,
             rgba=[0.8, 0.3, 0.3, 1],
             friction=[1.5, 0.005, 0.0001],
@@ -273,10 +308,12 @@ class PressHold(Task):
         xy = np.asarray(self.PLATEN_XY) + rng.uniform(-self.jitter, self.jitter, size=2)
         scene.model.body_pos[self._base, :2] = xy
         self.params = {"stiffness": k}
-        self._peg_offset: float | None = None
 
-    def place_peg(self, data: Any, tcp: np.ndarray) -> None:
-        """Put the peg between the fingertips at ``tcp`` (called by the station's reset)."""
+    def in_hand_start(self, scene: Scene) -> tuple[np.ndarray, float]:
+        xy = self.platen_xy(scene)
+        return np.array([*xy, self.TOP + self.PEG[2] + 0.04]), self.HOLD_WIDTH
+
+    def place_in_hand(self, data: Any, tcp: np.ndarray) -> None:
         data.qpos[self._peg_qadr : self._peg_qadr + 7] = [*tcp, 1, 0, 0, 0]
 
     def platen_xy(self, scene: Scene) -> np.ndarray:
@@ -288,13 +325,7 @@ class PressHold(Task):
     def update(self, scene: Scene, data: Any, touch: dict[str, GelTouch]) -> None:
         super().update(scene, data, touch)
         peg = data.xpos[self._peg_body]
-        tcp = data.site_xpos[scene.tcp_site]
-        offset = float(tcp[2] - peg[2])
-        if self._peg_offset is None:
-            self._peg_offset = offset
-        in_hand = all(self._peg_geom in t.geoms for t in touch.values()) and (
-            abs(offset - self._peg_offset) < 0.01
-        )
+        in_hand = self._held(scene, data, touch, self._peg_body, self._peg_geom)
         platen = self.platen_xy(scene)
         force = self.platen_force(scene, data)
         self._mark("initialisation", np.linalg.norm(peg[:2] - platen) < 0.02)
@@ -308,8 +339,156 @@ class PressHold(Task):
             self._mark("task_termination", in_hand and force < 0.1)
 
 
+@dataclass
+class Wipe(Task):
+    """Wipe a stain off a board with a grasped sponge, pressing within a force window.
+
+    The visually guided contact task: the stain (a grid of thin patches on a low-friction
+    board) lies somewhere new each episode, and only the cameras show where; each patch
+    disappears once the sponge has passed over it pressing with a normal force inside
+    ``window``. The episode starts with the sponge in the closed hand over the board's
+    centre. Success: at least ``coverage`` of the patches wiped, and at the end the sponge is
+    off the board and still in the hand. Nothing is hidden: the board is rigid, so the press
+    depth for a force is the same in every episode.
+
+    Attributes:
+        coverage: Fraction of the stain's patches that must be wiped.
+        crush: Largest allowed sponge-board normal force (N).
+        jitter: Half-range of the stain's random placement on the board (m).
+    """
+
+    window: tuple[float, float] = (3.0, 9.0)
+    horizon: int = 160
+    coverage: float = 0.9
+    crush: float = 15.0
+    jitter: float = 0.04
+    name: str = field(init=False, default="Wipe")
+
+    #: Sponge half-extents (x, y = closing axis, z) (m) and the finger opening holding it.
+    SPONGE = (0.012, 0.01, 0.025)
+    HOLD_WIDTH = 0.006
+    BOARD = (0.1, 0.1, 0.005)
+    BOARD_XY = (TABLE_CENTRE[0] - 0.05, 0.0)
+    #: Stain patches (nx, ny) and the stain's half-extents (m).
+    CELLS = (6, 5)
+    STAIN = (0.018, 0.015)
+    STAIN_RGBA = (0.35, 0.2, 0.1, 1.0)
+
+    def add_objects(self, spec: Any) -> None:
+        mj = import_mujoco()
+        bx, by, bz = self.BOARD
+        spec.worldbody.add_geom(
+            name="board",
+            type=mj.mjtGeom.mjGEOM_BOX,
+            size=[bx, by, bz],
+            pos=[*self.BOARD_XY, bz],
+            rgba=[0.92, 0.92, 0.9, 1],
+            friction=[0.2, 0.005, 0.0001],
+        )
+        stain = spec.worldbody.add_body(name="stain", pos=[*self.BOARD_XY, 2 * bz], mocap=True)
+        nx, ny = self.CELLS
+        hx, hy = self.STAIN[0] / nx, self.STAIN[1] / ny
+        for i in range(nx):
+            for j in range(ny):
+                stain.add_geom(
+                    name=f"stain_{i}_{j}",
+                    type=mj.mjtGeom.mjGEOM_BOX,
+                    size=[hx, hy, 0.0005],
+                    pos=[-self.STAIN[0] + (2 * i + 1) * hx, -self.STAIN[1] + (2 * j + 1) * hy, 0],
+                    rgba=list(self.STAIN_RGBA),
+                    contype=0,
+                    conaffinity=0,
+                )
+        _add_free_box(
+            spec,
+            "sponge",
+            self.SPONGE,
+            [0.3, -0.3, self.SPONGE[2]],
+            mass=0.05,
+            rgba=[0.95, 0.8, 0.2, 1],
+            friction=[0.2, 0.005, 0.0001],
+        )
+
+    def bind(self, scene: Scene) -> None:
+        mj, m = import_mujoco(), scene.model
+        self._board = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "board"))
+        self._sponge_body = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "sponge"))
+        self._sponge = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "sponge"))
+        self._sponge_qadr = _free_joint_qpos(m, self._sponge_body)
+        self._mocap = int(m.body_mocapid[mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "stain")])
+        nx, ny = self.CELLS
+        self._cells = np.array(
+            [
+                mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, f"stain_{i}_{j}")
+                for i in range(nx)
+                for j in range(ny)
+            ]
+        )
+        self._cell_xy = m.geom_pos[self._cells, :2].copy()
+
+    @property
+    def board_top(self) -> float:
+        return 2 * self.BOARD[2]
+
+    def reset(self, scene: Scene, data: Any, rng: np.random.Generator) -> None:
+        super().reset(scene, data, rng)
+        xy = np.asarray(self.BOARD_XY) + rng.uniform(-self.jitter, self.jitter, size=2)
+        data.mocap_pos[self._mocap] = [*xy, self.board_top]
+        scene.model.geom_rgba[self._cells] = self.STAIN_RGBA
+        self._wiped = np.zeros(len(self._cells), dtype=bool)
+        self.params = {"stain_x": float(xy[0]), "stain_y": float(xy[1])}
+        self._stain_xy = xy
+        self._max_force = 0.0
+
+    def in_hand_start(self, scene: Scene) -> tuple[np.ndarray, float]:
+        tcp = [*self.BOARD_XY, self.board_top + self.SPONGE[2] + 0.06]
+        return np.array(tcp), self.HOLD_WIDTH
+
+    def place_in_hand(self, data: Any, tcp: np.ndarray) -> None:
+        data.qpos[self._sponge_qadr : self._sponge_qadr + 7] = [*tcp, 1, 0, 0, 0]
+
+    def stain_xy(self) -> np.ndarray:
+        """The stain's centre on the board (what the cameras show)."""
+        return self._stain_xy.copy()
+
+    def sponge_position(self, data: Any) -> np.ndarray:
+        return data.xpos[self._sponge_body].copy()
+
+    def board_force(self, scene: Scene, data: Any) -> float:
+        return contact_normal(scene.model, data, [self._sponge], [self._board])
+
+    @property
+    def wiped_fraction(self) -> float:
+        return float(self._wiped.mean())
+
+    def update(self, scene: Scene, data: Any, touch: dict[str, GelTouch]) -> None:
+        super().update(scene, data, touch)
+        sponge = data.xpos[self._sponge_body]
+        in_hand = self._held(scene, data, touch, self._sponge_body, self._sponge)
+        force = self.board_force(scene, data)
+        self._max_force = max(self._max_force, force)
+        bottom_z = sponge[2] - self.SPONGE[2]
+        rel = np.abs(self._cell_xy + self._stain_xy - sponge[:2])
+        under = (rel[:, 0] <= self.SPONGE[0]) & (rel[:, 1] <= self.SPONGE[1])
+        stain_extent = np.asarray(self.STAIN) + np.asarray(self.SPONGE[:2])
+        over = bool((np.abs(sponge[:2] - self._stain_xy) <= stain_extent).all())
+        if in_hand and self.window[0] <= force <= self.window[1]:
+            newly = under & ~self._wiped
+            if newly.any():
+                self._wiped |= newly
+                scene.model.geom_rgba[self._cells[newly], 3] = 0.0
+        self._mark("initialisation", over and bottom_z > self.board_top)
+        self._mark("grasp", in_hand)
+        self._mark("task_attempt", over and force > 0.5)
+        self._mark("task_completion", self.wiped_fraction >= self.coverage)
+        if self._step >= self.horizon:
+            self.info = {"wiped": self.wiped_fraction, "max_force": self._max_force}
+            ok = in_hand and force < 0.1 and self._max_force <= self.crush
+            self._mark("task_termination", ok)
+
+
 #: Task name -> class.
-TASKS: dict[str, type[Task]] = {"TouchSqueeze": TouchSqueeze, "PressHold": PressHold}
+TASKS: dict[str, type[Task]] = {"TouchSqueeze": TouchSqueeze, "PressHold": PressHold, "Wipe": Wipe}
 
 
 def make_task(name: str) -> Task:

@@ -1,0 +1,214 @@
+"""``tactile-zoo sim``: view the simulated station, record expert demonstrations, evaluate a
+policy closed-loop with stage-wise success.
+
+    tactile-zoo sim view --task TouchSqueeze --out sheet.png
+    tactile-zoo sim record --task TouchSqueeze --episodes 20 --out demos/
+    tactile-zoo sim eval --policy run/export --task TouchSqueeze --episodes 20 --json eval.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .tasks import STAGES, TASKS
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a success rate (95% for ``z = 1.96``); ``(0, 1)`` for n = 0."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def stage_table(outcomes: Sequence[Mapping[str, object]]) -> dict[str, dict[str, float]]:
+    """Stage -> ``{"rate", "low", "high", "count"}`` over episodes' stage outcomes (each a
+    mapping with a bool per stage of :data:`~tactile_zoo.sim.tasks.STAGES`)."""
+    n = len(outcomes)
+    table = {}
+    for stage in STAGES:
+        k = sum(bool(o[stage]) for o in outcomes)
+        low, high = wilson_interval(k, n)
+        table[stage] = {"rate": k / n if n else 0.0, "low": low, "high": high, "count": k}
+    return table
+
+
+def format_table(table: dict[str, dict[str, float]], n: int) -> str:
+    lines = [f"{'stage':18s} {'success':>8s}  95% Wilson interval   ({n} episodes)"]
+    for stage, row in table.items():
+        lines.append(
+            f"{stage:18s} {row['rate']:8.2f}  [{row['low']:.2f}, {row['high']:.2f}]"
+            f"   {int(row['count'])}/{n}"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def contact_sheet(frames: Sequence[dict[str, np.ndarray]], height: int = 160) -> np.ndarray:
+    """One row per step: each camera (RGB) and each DIGIT frame (BGR, converted), scaled to
+    ``height`` pixels; returns an RGB uint8 image."""
+    import cv2
+
+    rows = []
+    for obs in frames:
+        tiles = []
+        for key in sorted(obs):
+            img = obs[key]
+            if key.startswith("observation.tactile."):
+                img = img[..., ::-1]
+            scale = height / img.shape[0]
+            tiles.append(
+                cv2.resize(np.ascontiguousarray(img), (round(img.shape[1] * scale), height))
+            )
+        rows.append(np.concatenate(tiles, axis=1))
+    return np.concatenate(rows, axis=0)
+
+
+def cmd_view(args: argparse.Namespace, write: Callable[[str], None]) -> int:
+    import cv2
+
+    from .env import SimStation
+    from .experts import make_expert
+
+    station = SimStation(args.task, seed=args.seed, fidelity=args.fidelity)
+    expert = make_expert(station)
+    obs = station.reset()
+    expert.reset(obs)
+    picks = {round(i * (station.task.horizon - 1) / (args.steps - 1)) for i in range(args.steps)}
+    frames = []
+    for step in range(station.task.horizon):
+        if step in picks:
+            frames.append(
+                {
+                    k: v
+                    for k, v in obs.items()
+                    if k.startswith("observation.") and getattr(v, "ndim", 0) == 3
+                }
+            )
+        station.apply(expert(obs))
+        obs = station.observe()
+    station.close()
+    sheet = contact_sheet(frames)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out), sheet[..., ::-1])
+    write(f"wrote {out} ({len(frames)} steps, stages {station.stages()})\n")
+    return 0
+
+
+def cmd_record(args: argparse.Namespace, write: Callable[[str], None]) -> int:
+    from tqdm.auto import tqdm
+
+    from ..rollout import Recorder
+    from .env import SimStation
+    from .experts import make_expert
+
+    station = SimStation(
+        args.task, seed=args.seed, camera_hw=tuple(args.camera_hw), fidelity=args.fidelity
+    )
+    expert = make_expert(station, touch=not args.blind)
+    recorder = Recorder(station, args.out, task=args.task)
+    steps = min(args.max_steps or station.task.horizon, station.task.horizon)
+    successes = 0
+    for _ in tqdm(range(args.episodes), desc=f"sim record {args.task}", unit="episode"):
+        record = recorder.record_episode(expert, steps)
+        if not record.complete:
+            write(f"episode interrupted: {record.interrupted_by}\n")
+        successes += station.task.success
+    station.close()
+    write(f"recorded {args.episodes} episodes in {args.out} ({successes} succeeded)\n")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace, write: Callable[[str], None]) -> int:
+    from tqdm.auto import tqdm
+
+    from ..act import ACTPolicy
+    from ..rollout import PolicyRunner
+    from .env import SimStation
+
+    policy = ACTPolicy.from_pretrained(args.policy)
+    pre = policy.preprocessor
+    cameras = tuple(getattr(pre, "cameras", ()))
+    station = SimStation(
+        args.task,
+        seed=args.seed,
+        cameras=cameras or (),
+        camera_hw=tuple(args.camera_hw),
+        tactile=bool(getattr(pre, "tactile_sensors", ())),
+    )
+    runner = PolicyRunner(policy, station)
+    steps = min(args.max_steps or station.task.horizon, station.task.horizon)
+    outcomes = []
+    for _ in tqdm(range(args.episodes), desc=f"sim eval {args.task}", unit="episode"):
+        log = runner.run(steps)
+        outcomes.append({**station.stages(), "seed": station.episode_seed, "held": log.held_reason})
+    station.close()
+    table = stage_table(outcomes)
+    write(format_table(table, len(outcomes)))
+    if args.json:
+        result = {
+            "task": args.task,
+            "policy": str(args.policy),
+            "episodes": len(outcomes),
+            "seed": args.seed,
+            "steps": steps,
+            "stages": table,
+            "per_episode": outcomes,
+        }
+        Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
+        write(f"wrote {args.json}\n")
+    return 0
+
+
+def add_parser(command: Callable[[str, str], argparse.ArgumentParser]) -> None:
+    """Add ``sim`` with its subcommands through the main CLI's ``command(name, help)``."""
+    sim = command("sim", "MuJoCo FR3 station with simulated DIGITs: view, record, eval")
+    sub = sim.add_subparsers(dest="sim_command", required=True, metavar="SUBCOMMAND")
+
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--task", default="TouchSqueeze", choices=sorted(TASKS))
+        p.add_argument("--seed", type=int, default=0, help="seeds the episode sequence")
+        p.add_argument("--fidelity", choices=("fast", "full"), default="fast")
+
+    view = sub.add_parser("view", help="PNG contact sheet of an expert episode")
+    common(view)
+    view.add_argument("--steps", type=int, default=4, help="steps shown (rows)")
+    view.add_argument("--out", default="sim_view.png")
+    view.set_defaults(func=lambda a: cmd_view(a, _write))
+    record = sub.add_parser("record", help="scripted expert demonstrations as episode files")
+    common(record)
+    record.add_argument("--episodes", type=int, required=True)
+    record.add_argument("--out", required=True, help="episode folder")
+    record.add_argument("--camera-hw", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
+    record.add_argument("--blind", action="store_true", help="record the touch-blind expert")
+    record.add_argument(
+        "--max-steps", type=int, default=None, help="cut episodes short (default: the horizon)"
+    )
+    record.set_defaults(func=lambda a: cmd_record(a, _write))
+    ev = sub.add_parser("eval", help="closed-loop evaluation of a policy, stage-wise success")
+    common(ev)
+    ev.add_argument("--policy", required=True, help="folder of a saved ACTPolicy")
+    ev.add_argument("--episodes", type=int, default=20)
+    ev.add_argument(
+        "--max-steps", type=int, default=None, help="cut episodes short (default: the horizon)"
+    )
+    ev.add_argument("--camera-hw", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
+    ev.add_argument("--json", help="write the results to this JSON file")
+    ev.set_defaults(func=lambda a: cmd_eval(a, _write))
+
+
+def _write(text: str) -> None:
+    sys.stdout.write(text)
+
+
+__all__ = ["add_parser", "contact_sheet", "format_table", "stage_table", "wilson_interval"]
