@@ -1,5 +1,6 @@
 """Gates of the sim tasks: the scripted expert with touch must succeed in >= 95% of seeded
-episodes, the same expert blind to touch in <= 50%.
+episodes, the same expert blind to touch in <= 50% on the touch-dependent tasks (on Wipe, the
+visually guided one, the blind rate is reported, not gated).
 
     PYTHONPATH=src python benchmarks/sim_gates.py --episodes 100 --workers 2 \
         --out benchmarks/results/sim_gates.json
@@ -50,10 +51,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--tasks", nargs="+", default=["TouchSqueeze", "PressHold"])
+    parser.add_argument("--tasks", nargs="+", default=["TouchSqueeze", "PressHold", "Wipe"])
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
-    from tactile_zoo.sim.tasks import STAGES
+    from tactile_zoo.sim.cli import wilson_interval
+    from tactile_zoo.sim.tasks import STAGES, make_task
 
     jobs = []
     start = time.perf_counter()
@@ -71,14 +73,22 @@ def main(argv: list[str] | None = None) -> int:
         rows.sort(key=lambda r: r["seed"])
         stage_rate = {s: sum(r["stages"][s] for r in rows) / len(rows) for s in STAGES}
         name = f"{task}/{'touch' if touch else 'blind'}"
-        report[name] = {"success": stage_rate[STAGES[-1]], "stages": stage_rate, "episodes": rows}
-        sys.stdout.write(f"{name:24s} success {stage_rate[STAGES[-1]]:.2f}  {stage_rate}\n")
+        wins = sum(r["stages"][STAGES[-1]] for r in rows)
+        ci = wilson_interval(wins, len(rows))
+        report[name] = {
+            "success": stage_rate[STAGES[-1]],
+            "wilson95": [round(ci[0], 4), round(ci[1], 4)],
+            "stages": stage_rate,
+            "episodes": rows,
+        }
+        sys.stdout.write(
+            f"{name:20s} success {wins}/{len(rows)} [{ci[0]:.2f}, {ci[1]:.2f}]  {stage_rate}\n"
+        )
     gates = {}
     for task in args.tasks:
-        gates[task] = {
-            "expert >= 0.95": report[f"{task}/touch"]["success"] >= 0.95,
-            "blind <= 0.50": report[f"{task}/blind"]["success"] <= 0.50,
-        }
+        gates[task] = {"expert >= 0.95": report[f"{task}/touch"]["success"] >= 0.95}
+        if make_task(task).touch_dependent:
+            gates[task]["blind <= 0.50"] = report[f"{task}/blind"]["success"] <= 0.50
     report["gates"] = gates
     sys.stdout.write(json.dumps(gates) + "\n")
     if args.out is not None:

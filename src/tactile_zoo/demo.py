@@ -254,8 +254,9 @@ def encoder_fusion_table(
 
 def act_demo(
     write: Callable[[str], None], *, steps: int = DEFAULT_ACT_STEPS, num_episodes: int = 6
-) -> None:
-    """Train a tiny visuo-tactile ACT on synthetic grasps, then run it closed-loop.
+) -> Any:
+    """Train a tiny visuo-tactile ACT on synthetic grasps, then run it closed-loop; returns
+    the trained (reloaded) policy.
 
     Writes ``num_episodes`` synthetic episodes (the bundled DIGIT frame with contact blobs that
     grow with a scripted gripper force, see :mod:`tactile_zoo.data.synthetic`) to a temporary
@@ -350,6 +351,64 @@ def act_demo(
         f"tactile preprocessing {statistics.median(step_ms):.1f} ms median, "
         f"{step_ms[int(0.9 * (len(step_ms) - 1))]:.1f} ms p90 per step\n"
     )
+    return policy
+
+
+#: Control steps of the demo's closed loop in the simulator, and where its contact sheet goes.
+SIM_DEMO_STEPS = 45
+SIM_DEMO_SHEET = "tactile_zoo_demo_sim.png"
+
+
+def sim_available() -> bool:
+    """Whether the simulator's extra (mujoco, franky-sim's model) is installed."""
+    import importlib.util
+
+    return all(importlib.util.find_spec(m) is not None for m in ("mujoco", "franky_sim"))
+
+
+def sim_demo(
+    write: Callable[[str], None],
+    policy: Any,
+    *,
+    steps: int = SIM_DEMO_STEPS,
+    sheet: str | Path = SIM_DEMO_SHEET,
+) -> dict[str, bool]:
+    """Run the freshly trained demo policy closed-loop in the simulated station.
+
+    The policy reads cameras ``("wrist", "side")``: the simulator serves its wrist and front
+    cameras under those names, its two DIGIT frames raw (BGR), its 7 joints + finger opening
+    as the state, through the :class:`~tactile_zoo.rollout.PolicyRunner` (the same
+    preprocessing, clamping and holding as on the robot). Writes the stage outcomes and a
+    contact sheet PNG of three steps (``sheet``); returns the outcomes.
+    """
+    import cv2
+
+    from .sim.cli import closed_loop
+    from .sim.env import SimStation
+
+    station = SimStation(
+        "TouchSqueeze", seed=0, cameras={"wrist": "wrist", "side": "front"}, camera_hw=(48, 64)
+    )
+    start = time.perf_counter()
+    try:
+        stages, log, image = closed_loop(policy, station, steps)
+    finally:
+        station.close()
+    elapsed = time.perf_counter() - start
+    cv2.imwrite(str(sheet), image[..., ::-1])
+    reached = [s for s, ok in stages.items() if ok]
+    write(
+        f"\nClosed loop in the simulator (MuJoCo FR3 + Franka Hand, two simulated DIGITs, "
+        f"task TouchSqueeze, seed 0): {log.num_steps} steps in {elapsed:.1f} s, "
+        f"{log.num_clamped} actions clamped to the station's limits"
+        + (f", held: {log.held_reason}" if log.held else "")
+        + "\n  stages: "
+        + ", ".join(f"{s} {'yes' if ok else 'no'}" for s, ok in stages.items())
+        + f"\n  ({len(reached)} of {len(stages)}: this policy learned synthetic grasps, not "
+        "this task; `tactile-zoo sim record`, `train` and `sim eval` train and score one on "
+        f"it, docs/sim.md)\n  contact sheet (cameras, DIGITs): {sheet}\n"
+    )
+    return stages
 
 
 @dataclass
@@ -459,8 +518,9 @@ def run(
     full: bool = False,
 ) -> None:
     """Run every section of the demo: the table (:func:`encoder_fusion_table`; ``full`` for
-    every pair) and the ACT run (:func:`act_demo`, ``act_steps`` steps, default
-    :data:`DEFAULT_ACT_STEPS`; 0 skips it)."""
+    every pair), the ACT run (:func:`act_demo`, ``act_steps`` steps, default
+    :data:`DEFAULT_ACT_STEPS`; 0 skips it) and, where the ``sim`` extra is installed, that
+    policy's closed loop in the simulator (:func:`sim_demo`)."""
     steps = DEFAULT_ACT_STEPS if act_steps is None else act_steps
     before = torch.get_num_threads()
     threads = demo_threads()
@@ -473,7 +533,9 @@ def run(
             )
         encoder_fusion_table(write, encoders=encoders, fusions=fusions, full=full)
         if steps > 0:
-            act_demo(write, steps=steps)
+            policy = act_demo(write, steps=steps)
+            if sim_available():
+                sim_demo(write, policy)
     finally:
         torch.set_num_threads(before)
 

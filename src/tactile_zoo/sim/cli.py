@@ -14,6 +14,7 @@ import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -73,6 +74,59 @@ def contact_sheet(frames: Sequence[dict[str, np.ndarray]], height: int = 160) ->
     return np.concatenate(rows, axis=0)
 
 
+def image_frames(obs: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """The camera and DIGIT frames of a raw observation (what :func:`contact_sheet` shows)."""
+    return {
+        k: np.asarray(v)
+        for k, v in obs.items()
+        if k.startswith("observation.") and getattr(v, "ndim", 0) == 3
+    }
+
+
+class _Capturing:
+    """A station that keeps the observations of chosen control steps (``apply`` counts)."""
+
+    def __init__(self, station: Any, steps: set[int]) -> None:
+        self._station, self._steps = station, steps
+        self._applied = 0
+        self.frames: list[dict[str, np.ndarray]] = []
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._station, name)
+
+    def observe(self) -> Any:
+        obs = self._station.observe()
+        if self._applied in self._steps:
+            self._steps = self._steps - {self._applied}  # once: the background observes too
+            self.frames.append(image_frames(obs))
+        return obs
+
+    def apply(self, action: np.ndarray) -> None:
+        self._station.apply(action)
+        self._applied += 1
+
+
+def closed_loop(
+    policy: Any,
+    station: Any,
+    steps: int,
+    *,
+    sheet_rows: int = 3,
+    num_background_frames: int | None = None,
+) -> tuple[dict[str, bool], Any, np.ndarray]:
+    """Run ``policy`` on ``station`` for ``steps`` control steps through the
+    :class:`~tactile_zoo.rollout.PolicyRunner`; returns the stage outcomes, the
+    :class:`~tactile_zoo.rollout.RolloutLog` and a contact sheet (RGB) of ``sheet_rows``
+    evenly spaced steps."""
+    from ..rollout import PolicyRunner
+
+    picks = {round(i * (steps - 1) / max(1, sheet_rows - 1)) for i in range(sheet_rows)}
+    capturing = _Capturing(station, picks)
+    runner = PolicyRunner(policy, capturing, num_background_frames=num_background_frames)
+    log = runner.run(steps)
+    return station.stages(), log, contact_sheet(capturing.frames)
+
+
 def cmd_view(args: argparse.Namespace, write: Callable[[str], None]) -> int:
     import cv2
 
@@ -87,13 +141,7 @@ def cmd_view(args: argparse.Namespace, write: Callable[[str], None]) -> int:
     frames = []
     for step in range(station.task.horizon):
         if step in picks:
-            frames.append(
-                {
-                    k: v
-                    for k, v in obs.items()
-                    if k.startswith("observation.") and getattr(v, "ndim", 0) == 3
-                }
-            )
+            frames.append(image_frames(obs))
         station.apply(expert(obs))
         obs = station.observe()
     station.close()
@@ -211,4 +259,12 @@ def _write(text: str) -> None:
     sys.stdout.write(text)
 
 
-__all__ = ["add_parser", "contact_sheet", "format_table", "stage_table", "wilson_interval"]
+__all__ = [
+    "add_parser",
+    "closed_loop",
+    "contact_sheet",
+    "format_table",
+    "image_frames",
+    "stage_table",
+    "wilson_interval",
+]

@@ -17,7 +17,7 @@ stamps ``time.monotonic_ns()`` and paces at real time, as a hardware station doe
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -80,7 +80,10 @@ class SimStation:
         task: A task name (:data:`tactile_zoo.sim.tasks.TASKS`) or a :class:`Task`.
         seed: Seeds the first episode; each :meth:`reset` draws the next episode's seed from
             it (``reset(seed=...)`` restarts the sequence).
-        cameras: Cameras to render (subset of ``("front", "wrist")``); ``()`` renders none.
+        cameras: Cameras to render (subset of ``("front", "wrist")``); ``()`` renders none. A
+            mapping ``{stream: camera}`` names the streams otherwise (e.g. ``{"side":
+            "front"}`` serves the front camera as ``observation.images.side``, for a policy
+            trained on a station whose cameras had other names).
         camera_hw: Camera frame size ``(H, W)``.
         tactile: Render the DIGIT frames (``False``: the observation has no tactile key).
         fidelity: ``"fast"`` (collision meshes) or ``"full"`` (visual meshes) rendering.
@@ -93,7 +96,7 @@ class SimStation:
         task: str | Task = "TouchSqueeze",
         *,
         seed: int = 0,
-        cameras: Sequence[str] = CAMERAS,
+        cameras: Sequence[str] | Mapping[str, str] = CAMERAS,
         camera_hw: tuple[int, int] = (240, 320),
         tactile: bool = True,
         fidelity: str = "fast",
@@ -104,7 +107,8 @@ class SimStation:
             raise ValueError(f"SimStation: mode must be one of {MODES}, got {mode!r}")
         if clock not in CLOCKS:
             raise ValueError(f"SimStation: clock must be one of {CLOCKS}, got {clock!r}")
-        unknown = [c for c in cameras if c not in CAMERAS]
+        sources = dict(cameras) if isinstance(cameras, Mapping) else {c: c for c in cameras}
+        unknown = [c for c in sources.values() if c not in CAMERAS]
         if unknown:
             raise ValueError(f"SimStation: unknown cameras {unknown}; known: {CAMERAS}")
         self._mj = mj = import_mujoco()
@@ -114,7 +118,8 @@ class SimStation:
         self.model = self.scene.model
         self.data = mj.MjData(self.model)
         self.clock: Clock = SimClock(self) if clock == "sim" else MonotonicClock()
-        self.cameras = tuple(cameras)
+        self.cameras = tuple(sources)
+        self._camera_source = sources
         self.sensors = tuple(FINGERS) if tactile else ()
         self._renderer = None
         if self.cameras:
@@ -232,9 +237,10 @@ class SimStation:
         return self.task._step >= self.task.horizon
 
     def render_camera(self, camera: str) -> np.ndarray:
-        """``(H, W, 3)`` uint8 RGB frame of ``camera`` now."""
+        """``(H, W, 3)`` uint8 RGB frame of ``camera`` (a scene camera or a stream name) now."""
         if self._renderer is None:
             raise RuntimeError("SimStation was built with cameras=(): nothing to render")
+        camera = self._camera_source.get(camera, camera)
         self._renderer.update_scene(self.data, camera=camera, scene_option=self._option)
         return self._renderer.render()
 

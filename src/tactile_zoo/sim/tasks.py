@@ -47,6 +47,8 @@ class Task:
     hold_steps: int = 30
     window: tuple[float, float] = (5.5, 6.5)
     name: str = field(init=False, default="")
+    #: Whether the task hides a parameter only touch reveals (gated: blind expert <= 50%).
+    touch_dependent: bool = field(init=False, default=True)
     params: dict[str, float] = field(init=False, default_factory=dict)
     reached: dict[str, int] = field(init=False, default_factory=dict)
     info: dict[str, float] = field(init=False, default_factory=dict)
@@ -363,6 +365,7 @@ class Wipe(Task):
     crush: float = 15.0
     jitter: float = 0.04
     name: str = field(init=False, default="Wipe")
+    touch_dependent: bool = field(init=False, default=False)
 
     #: Sponge half-extents (x, y = closing axis, z) (m) and the finger opening holding it.
     SPONGE = (0.012, 0.01, 0.025)

@@ -1,0 +1,118 @@
+"""Speed of the simulated station: the DIGIT image cost per frame and env steps per second.
+
+    PYTHONPATH=src python benchmarks/sim_speed.py --out benchmarks/results/sim_speed.json
+
+Targets (issue 13): a tactile image < 1.5 ms; >= 80 env steps/s with both cameras and both
+DIGIT frames at 240x320 (fast mode, collision meshes drawn). Each env step of the scripted
+TouchSqueeze expert is timed in three parts: physics (``apply``: 17 substeps, the stage
+detectors, the contact forces), camera renders and DIGIT frames (``observe``). The expert's
+own IK is excluded (a policy replaces it). The load average is recorded: on a shared machine
+other processes slow every number here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def tactile_cost(station, frames: int) -> dict[str, float]:
+    """Per-frame ms of the shader alone and of the whole DIGIT frame (sensor read, Winkler
+    depth, shader), on the gel state of a squeezed block (the contact the tasks make)."""
+    from tactile_zoo.sim.digit import winkler_depth
+    from tactile_zoo.sim.env import _TAXEL_AREA
+    from tactile_zoo.sim.scene import TAXEL_GRID
+
+    adr, _ = station.scene.tactile_adr["left"]
+    grid = station.data.sensordata[adr : adr + TAXEL_GRID[0] * TAXEL_GRID[1]]
+    depth = winkler_depth(
+        grid.reshape(TAXEL_GRID[1], TAXEL_GRID[0]), station.touch()["left"].normal, area=_TAXEL_AREA
+    )
+    shader = station._shaders["left"]
+    out = {}
+    for name, fn in (
+        ("shader_ms", lambda: shader.render(depth)),
+        ("frame_ms", lambda: station.tactile_frame("left")),
+    ):
+        fn()
+        times = []
+        for _ in range(frames):
+            start = time.perf_counter()
+            fn()
+            times.append((time.perf_counter() - start) * 1e3)
+        out[name] = round(statistics.median(times), 3)
+        out[name.replace("_ms", "_p90_ms")] = round(float(np.percentile(times, 90)), 3)
+    out["contact_depth_max_mm"] = round(float(depth.max()) * 1e3, 3)
+    return out
+
+
+def env_speed(task: str, episodes: int, camera_hw: tuple[int, int]) -> dict[str, float]:
+    from tactile_zoo.sim.env import SimStation
+    from tactile_zoo.sim.experts import make_expert
+
+    station = SimStation(task, seed=0, camera_hw=camera_hw)
+    expert = make_expert(station)
+    physics, render, steps = [], [], 0
+    tactile = None
+    for _ in range(episodes):
+        obs = station.reset()
+        expert.reset(obs)
+        while not station.done:
+            action = expert(obs)
+            t0 = time.perf_counter()
+            station.apply(action)
+            t1 = time.perf_counter()
+            obs = station.observe()
+            t2 = time.perf_counter()
+            physics.append(t1 - t0)
+            render.append(t2 - t1)
+            steps += 1
+            if tactile is None and min(t.normal for t in station.touch().values()) > 3.0:
+                tactile = tactile_cost(station, 300)
+    station.close()
+    total = float(np.sum(physics) + np.sum(render))
+    return {
+        "task": task,
+        "steps": steps,
+        "camera_hw": list(camera_hw),
+        "env_steps_per_s": round(steps / total, 1),
+        "physics_ms": round(1e3 * float(np.mean(physics)), 3),
+        "observe_ms": round(1e3 * float(np.mean(render)), 3),
+        "tactile": tactile or {},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=2)
+    parser.add_argument("--task", default="TouchSqueeze")
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args(argv)
+    from tactile_zoo.sim._gl import import_mujoco
+
+    mujoco = import_mujoco()
+    result = env_speed(args.task, args.episodes, (240, 320))
+    result.update(
+        mujoco=mujoco.__version__,
+        gl=os.environ.get("MUJOCO_GL"),
+        cpu=platform.processor() or platform.machine(),
+        cores=os.cpu_count(),
+        load_average_1min=round(os.getloadavg()[0], 2),
+    )
+    sys.stdout.write(json.dumps(result, indent=1) + "\n")
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

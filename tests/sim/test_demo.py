@@ -1,0 +1,44 @@
+"""The demo's last section: its policy closed-loop in the simulator."""
+
+from __future__ import annotations
+
+import cv2
+import pytest
+
+import tactile_zoo as tz
+import tactile_zoo.demo as demo
+from tactile_zoo.act import ACTPolicy
+from tactile_zoo.act.preprocess import PreprocessorConfig
+from tactile_zoo.sim.tasks import STAGES
+
+from ..act.tiny import tiny_config
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def test_demo_policy_runs_closed_loop_in_the_simulator(tmp_path) -> None:
+    # The demo's policy reads cameras ("wrist", "side"), as its synthetic episodes name them.
+    obs = tz.build(
+        "resnet18",
+        cameras=demo.CAMERAS,
+        dim=32,
+        vision_pretrained=False,
+        encoder_kwargs={"img_size": (32, 32)},
+    )
+    policy = ACTPolicy(
+        tiny_config(n_action_steps=8, temporal_ensemble_coeff=None),
+        obs,
+        action_dim=8,
+        state_dim=8,
+        preprocessor=PreprocessorConfig(num_background_frames=2),
+    )
+    assert demo.sim_available()
+    lines: list[str] = []
+    sheet = tmp_path / "sheet.png"
+    stages = demo.sim_demo(lines.append, policy, steps=9, sheet=sheet)
+    assert list(stages) == list(STAGES)
+    text = "".join(lines)
+    assert "9 steps" in text and "stages: initialisation" in text and str(sheet) in text
+    image = cv2.imread(str(sheet))
+    # Three rows of 160 px: side and wrist cameras (4:3), the two portrait DIGIT frames.
+    assert image.shape == (3 * 160, 2 * 213 + 2 * 120, 3)
