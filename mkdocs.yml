@@ -45,6 +45,7 @@ nav:
       - ACT policy: act.md
       - Training: training.md
       - Recording and running policies: rollout.md
+      - Simulation: sim.md
       - Pretraining encoders: pretraining.md
       - Configuration reference: configuration.md
       - Adding a component: adding_a_component.md
@@ -73,3 +74,4 @@ nav:
       - ACT: api/act.md
       - Training: api/training.md
       - Rollout: api/rollout.md
+      - Simulation: api/sim.md

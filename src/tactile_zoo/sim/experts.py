@@ -184,6 +184,7 @@ class WipeExpert(_Expert):
         self._baseline = self._press_z()
         self._settled = 0
         self._row = 0
+        self._touched = False
 
     def _press_z(self) -> float:
         return float(sum(t.force[2] for t in self.station.touch().values()))
@@ -192,6 +193,12 @@ class WipeExpert(_Expert):
         """The TCP height for this step: force feedback with touch, a fixed depth blind."""
         if self.touch:
             force = self._press_z() - self._baseline
+            if force > 0.5 and not self._touched:
+                # First contact: the servos lag the target, so a target left where it is
+                # keeps pressing into the rigid board; restart from where the TCP is.
+                self._touched = True
+                actual = float(self.station.data.site_xpos[self.station.scene.tcp_site][2])
+                self._tcp[2] = max(self._tcp[2], actual - 5e-4)
             step = float(np.clip((target_f - force) * 2e-4, -5e-4, 5e-4))
             return float(self._tcp[2] - step)
         goal = self._contact_z + self.blind_offset
@@ -218,6 +225,12 @@ class WipeExpert(_Expert):
             # stop on a rigid board overshoots into a force spike.
             if self._goto([*self._tcp[:2], self._tcp[2] - gap + 0.005], SLOW):
                 self._contact_z = float(self._tcp[2]) - 0.005
+                self._set("settle")
+        elif self._phase == "settle":
+            # Let the arm catch up with its target before touching down.
+            actual = st.data.site_xpos[st.scene.tcp_site][2]
+            self._goto(self._tcp, 1.0)
+            if abs(actual - self._tcp[2]) < 5e-4 or self._phase_t >= 10:
                 self._set("press")
         elif self._phase == "press":
             self._goto([*self._tcp[:2], self._depth_step(target_f)], 1.0)
