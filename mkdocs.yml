@@ -45,6 +45,7 @@ nav:
       - ACT policy: act.md
       - Training: training.md
       - Recording and running policies: rollout.md
+      - Hardware: hardware.md
       - Simulation: sim.md
       - Pretraining encoders: pretraining.md
       - Configuration reference: configuration.md
@@ -74,4 +75,5 @@ nav:
       - ACT: api/act.md
       - Training: api/training.md
       - Rollout: api/rollout.md
+      - Hardware: api/hw.md
       - Simulation: api/sim.md
