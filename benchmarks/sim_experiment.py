@@ -210,6 +210,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--demo-seed", type=int, default=0)
     parser.add_argument("--eval-seed", type=int, default=10_000)
     parser.add_argument("--work", type=Path, default=Path("/tmp/tactile_zoo_sim_experiment"))
+    parser.add_argument(
+        "--reuse-demos", action="store_true", help="train on the demos already in --work"
+    )
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
     args = parser.parse_args(argv)
@@ -225,9 +228,15 @@ def main(argv: list[str] | None = None) -> int:
     settings.update(policy=POLICY, torch_threads=torch.get_num_threads(), vision_pretrained=False)
     report: dict[str, Any] = {"settings": settings, "models": {}}
     demos = args.work / "demos"
-    if demos.exists() and any(demos.glob("*.hdf5")):
-        raise FileExistsError(f"{demos} has episodes; pass another --work")
-    report["demos"] = record_demos(args, demos)
+    found = sorted(demos.glob("*.hdf5")) if demos.exists() else []
+    if found and not args.reuse_demos:
+        raise FileExistsError(f"{demos} has episodes; pass another --work or --reuse-demos")
+    if found:
+        if len(found) != args.demos:
+            raise ValueError(f"--reuse-demos: {demos} has {len(found)} episodes, not {args.demos}")
+        report["demos"] = {"reused": str(demos)}
+    else:
+        report["demos"] = record_demos(args, demos)
     sys.stderr.write(f"demos: {report['demos']}\n")
     for name in args.models:
         entry = train(args, name, demos, args.work)

@@ -7,7 +7,9 @@ DIGIT frames at 240x320 (fast mode, collision meshes drawn). Each env step of th
 TouchSqueeze expert is timed in three parts: physics (``apply``: 17 substeps, the stage
 detectors, the contact forces), camera renders and DIGIT frames (``observe``). The expert's
 own IK is excluded (a policy replaces it). The load average is recorded: on a shared machine
-other processes slow every number here.
+other processes slow every wall-clock number here, so each is reported twice: wall time and
+this process's CPU time (``time.process_time``: all its threads, llvmpipe's included), which
+is what the step would take on an idle core.
 """
 
 from __future__ import annotations
@@ -43,13 +45,15 @@ def tactile_cost(station, frames: int) -> dict[str, float]:
         ("frame_ms", lambda: station.tactile_frame("left")),
     ):
         fn()
-        times = []
+        times, cpu = [], []
         for _ in range(frames):
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             fn()
             times.append((time.perf_counter() - start) * 1e3)
+            cpu.append((time.process_time() - start_cpu) * 1e3)
         out[name] = round(statistics.median(times), 3)
         out[name.replace("_ms", "_p90_ms")] = round(float(np.percentile(times, 90)), 3)
+        out[name.replace("_ms", "_cpu_ms")] = round(float(np.mean(cpu)), 3)
     out["contact_depth_max_mm"] = round(float(depth.max()) * 1e3, 3)
     return out
 
@@ -61,17 +65,20 @@ def env_speed(task: str, episodes: int, camera_hw: tuple[int, int]) -> dict[str,
     station = SimStation(task, seed=0, camera_hw=camera_hw)
     expert = make_expert(station)
     physics, render, steps = [], [], 0
+    cpu_physics, cpu_render = 0.0, 0.0
     tactile = None
     for _ in range(episodes):
         obs = station.reset()
         expert.reset(obs)
         while not station.done:
             action = expert(obs)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             station.apply(action)
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             obs = station.observe()
-            t2 = time.perf_counter()
+            t2, c2 = time.perf_counter(), time.process_time()
+            cpu_physics += c1 - c0
+            cpu_render += c2 - c1
             physics.append(t1 - t0)
             render.append(t2 - t1)
             steps += 1
@@ -84,8 +91,11 @@ def env_speed(task: str, episodes: int, camera_hw: tuple[int, int]) -> dict[str,
         "steps": steps,
         "camera_hw": list(camera_hw),
         "env_steps_per_s": round(steps / total, 1),
+        "env_steps_per_cpu_s": round(steps / (cpu_physics + cpu_render), 1),
         "physics_ms": round(1e3 * float(np.mean(physics)), 3),
+        "physics_cpu_ms": round(1e3 * cpu_physics / steps, 3),
         "observe_ms": round(1e3 * float(np.mean(render)), 3),
+        "observe_cpu_ms": round(1e3 * cpu_render / steps, 3),
         "tactile": tactile or {},
     }
 
