@@ -20,13 +20,18 @@ $(VENV)/.installed: pyproject.toml $(PY)
 	$(PY) -m pip install -q -e .
 	touch $@
 
+# The demo ends in the simulator: the sim extra (mujoco, franky-sim's FR3 model).
+$(VENV)/.installed-sim: $(VENV)/.installed
+	$(PY) -m pip install -q $(TORCH_PINS) -e ".[sim]"
+	touch $@
+
 $(VENV)/.installed-test: $(VENV)/.installed
 	$(PY) -m pip install -q $(TORCH_PINS) -e ".[test,docs,hw,sim]"
 	touch $@
 
 install: $(VENV)/.installed
 
-demo: $(VENV)/.installed
+demo: $(VENV)/.installed-sim
 	$(VENV)/bin/tactile-zoo demo
 
 lint: $(VENV)/.installed-test

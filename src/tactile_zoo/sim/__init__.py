@@ -2,7 +2,8 @@
 
 Install with ``pip install 'tactile-zoo[sim]'``. Nothing here is imported by ``import
 tactile_zoo``; import the submodules (:mod:`.env` for :class:`~.env.SimStation`, :mod:`.tasks`,
-:mod:`.experts`, :mod:`.scene`, :mod:`.digit`). docs/sim.md is the guide.
+:mod:`.experts`, :mod:`.scene`, :mod:`.digit`, :mod:`.gym` for the gymnasium environments,
+:mod:`.cli` for ``tactile-zoo sim``). docs/sim.md is the guide.
 """
 
 from ._gl import select_gl_backend
