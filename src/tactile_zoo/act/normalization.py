@@ -21,8 +21,8 @@ def checked_stats(
         std_floor: Lower bound applied to the standard deviations.
 
     Raises:
-        KeyError: a key or statistic is missing. ValueError: wrong shape, non-finite values or
-        negative standard deviations.
+        KeyError: a key or statistic is missing.
+        ValueError: wrong shape, non-finite values or negative standard deviations.
     """
     out = {}
     for key, dim in dims.items():

@@ -87,7 +87,8 @@ class FrankaArm:
         host: The robot's FCI address (franky-sim: its loopback address, e.g. ``127.0.0.2``).
         realtime: Enforce real-time scheduling (a PREEMPT_RT kernel); ``False`` ignores it.
         gripper: Connect the Franka Hand too (port 1338 of the same host).
-        stiffness, damping: Joint impedance gains of :meth:`track` (Nm/rad, Nms/rad).
+        stiffness: Joint impedance stiffness of :meth:`track` (Nm/rad).
+        damping: Joint impedance damping of :meth:`track` (Nms/rad).
         speed_factor: Relative dynamics factor (0..1] of :meth:`move_to`.
         grasp_force: Force (N) of a gripper close.
         gripper_speed: Finger speed (m/s).

@@ -46,8 +46,10 @@ class RealSenseCamera(FrameDevice):
     Args:
         serial: The camera's serial (``tactile-zoo devices`` lists them); ignored with
             ``playback``.
-        width, height, fps: The colour stream (a D405 gives colour from its stereo module: use
-            a mode it lists, e.g. 640x480 @ 30).
+        width: Colour stream width (a D405 gives colour from its stereo module: use a mode
+            it lists, e.g. 640x480 @ 30).
+        height: Colour stream height.
+        fps: Colour stream rate.
         playback: A ``.db3`` recording to stream instead of a camera (at the recorded pace,
             once: after its last frame ``read`` times out).
         name: Name in logs and errors (default the serial or the file name).

@@ -127,7 +127,8 @@ class FR3Station:
         cameras: Camera name -> RGB :class:`~tactile_zoo.hw.device.FrameDevice`.
         tactile: Sensor name -> BGR frame device (:class:`~tactile_zoo.hw.digit.Digit`).
         home: Joint configuration ``reset`` moves to.
-        control_hz, max_joint_step: Go into :attr:`spec`.
+        control_hz: Control rate; goes into :attr:`spec`.
+        max_joint_step: Largest joint change per control step; goes into :attr:`spec`.
         frame_timeout_s: Longest wait for a device's first frame.
 
     Devices are connected on construction (``close`` releases them); a device failure raises

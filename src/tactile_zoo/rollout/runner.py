@@ -288,8 +288,8 @@ class PolicyRunner:
             The :class:`RolloutLog`; ``held_reason`` says why it stopped early, if it did.
 
         Raises:
-            KeyboardInterrupt: after holding the station. Errors of the policy (not the
-            station) are re-raised after holding too.
+            KeyboardInterrupt: after holding the station; errors of the policy (not the
+                station) are re-raised after holding too.
         """
         check_positive_int(num_steps, "PolicyRunner.run: num_steps")
         spec, policy = self.spec, self.policy
