@@ -46,6 +46,7 @@ nav:
       - Training: training.md
       - Recording and running policies: rollout.md
       - Hardware: hardware.md
+      - Simulation: sim.md
       - Pretraining encoders: pretraining.md
       - Configuration reference: configuration.md
       - Adding a component: adding_a_component.md
@@ -75,3 +76,4 @@ nav:
       - Training: api/training.md
       - Rollout: api/rollout.md
       - Hardware: api/hw.md
+      - Simulation: api/sim.md

@@ -1,0 +1,501 @@
+"""The sim tasks: objects, hidden parameters, and detectors of the paper's five stages.
+
+:class:`TouchSqueeze` and :class:`PressHold` need touch: each hides a parameter that decides
+the outcome and that no camera can see before the contact (a stiffness: two objects that look
+the same need different squeezes or presses). :class:`Wipe` is the visually guided contact
+task, close to the study's: the cameras show where the stain is, the press must stay in a
+force window while wiping. A task tracks its stages step by step, so every rollout yields
+stage-wise outcomes:
+
+1. ``initialisation``: the robot reached its start configuration over the object;
+2. ``grasp``: both gels hold the object;
+3. ``task_attempt``: the contact that the task is about began;
+4. ``task_completion``: the force stayed in the task's window for ``hold_steps`` steps;
+5. ``task_termination``: the episode ended in the task's end state (lifted / released).
+
+A stage counts only once the one before it did; the episode succeeds when the last one does.
+Thresholds were calibrated in this simulator (its friction is about 3x below nominal).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ._gl import import_mujoco
+from .physics import GelTouch, contact_normal
+from .scene import TABLE_CENTRE, Scene
+
+#: The five stages, in order.
+STAGES = ("initialisation", "grasp", "task_attempt", "task_completion", "task_termination")
+
+
+@dataclass
+class Task:
+    """Base of a task: scene objects, episode reset with hidden parameters, stage tracking.
+
+    Attributes:
+        horizon: Episode length in control steps.
+        hold_steps: Consecutive steps the force must stay in ``window``.
+        window: Force window ``(low, high)`` in N.
+    """
+
+    horizon: int = 240
+    hold_steps: int = 30
+    window: tuple[float, float] = (5.5, 6.5)
+    name: str = field(init=False, default="")
+    #: Whether the task hides a parameter only touch reveals (gated: blind expert <= 50%).
+    touch_dependent: bool = field(init=False, default=True)
+    params: dict[str, float] = field(init=False, default_factory=dict)
+    reached: dict[str, int] = field(init=False, default_factory=dict)
+    info: dict[str, float] = field(init=False, default_factory=dict)
+
+    def add_objects(self, spec: Any) -> None:
+        """Add the task's bodies to the MjSpec (before compiling)."""
+        raise TypeError(f"{type(self).__name__} must define add_objects")
+
+    def bind(self, scene: Scene) -> None:
+        """Resolve the ids of the task's bodies in the compiled model."""
+
+    def reset(self, scene: Scene, data: Any, rng: np.random.Generator) -> None:
+        """Place the objects and draw the hidden parameters for one episode."""
+        self.reached = {}
+        self.info = {}
+        self._in_window = 0
+        self._step = 0
+        self._hold_offset: float | None = None
+
+    def update(self, scene: Scene, data: Any, touch: dict[str, GelTouch]) -> None:
+        """Advance the stage detectors by one control step."""
+        self._step += 1
+
+    def in_hand_start(self, scene: Scene) -> tuple[np.ndarray, float] | None:
+        """Where an episode that starts with an object in the closed hand begins: the TCP
+        position (3,) and the finger opening (m); ``None`` (default) starts at home, open."""
+        return None
+
+    def place_in_hand(self, data: Any, tcp: np.ndarray) -> None:
+        """Put the in-hand object between the fingertips at ``tcp`` (tasks whose
+        :meth:`in_hand_start` is not ``None``)."""
+
+    def _held(
+        self, scene: Scene, data: Any, touch: dict[str, GelTouch], body: int, geom: int
+    ) -> bool:
+        """Whether both gels touch ``geom`` and its ``body`` has not slipped more than 1 cm
+        along the hand since the first call of the episode (for tasks started in hand)."""
+        offset = float(data.site_xpos[scene.tcp_site][2] - data.xpos[body][2])
+        if self._hold_offset is None:
+            self._hold_offset = offset
+        touching = all(geom in t.geoms for t in touch.values())
+        return touching and abs(offset - self._hold_offset) < 0.01
+
+    def _mark(self, stage: str, condition: bool | np.bool_) -> None:
+        i = STAGES.index(stage)
+        if condition and stage not in self.reached and all(s in self.reached for s in STAGES[:i]):
+            self.reached[stage] = self._step
+
+    def stages(self) -> dict[str, bool]:
+        """Stage -> reached, in :data:`STAGES` order."""
+        return {s: s in self.reached for s in STAGES}
+
+    @property
+    def success(self) -> bool:
+        return STAGES[-1] in self.reached
+
+
+def _add_free_box(
+    spec: Any, name: str, half: Sequence[float], pos: Sequence[float], **geom: Any
+) -> None:
+    """A free-floating box body ``name`` with one geom of the same name (``geom``: mass,
+    rgba, friction)."""
+    mj = import_mujoco()
+    body = spec.worldbody.add_body(name=name, pos=list(pos))
+    body.add_freejoint(name=f"{name}_free")
+    body.add_geom(name=name, type=mj.mjtGeom.mjGEOM_BOX, size=list(half), **geom)
+
+
+def _free_joint_qpos(model: Any, body: int) -> int:
+    return int(model.jnt_qposadr[model.body_jntadr[body]])
+
+
+@dataclass
+class TouchSqueeze(Task):
+    """Squeeze a compliant block into a force window, hold it, then lift it.
+
+    The block is a core with two spring-loaded side plates; the plates' stiffness (hidden,
+    log-uniform in ``stiffness``) decides how far the fingers must close for a given force, so
+    a closing width that is right for one block is wrong for another. Success: the per-finger
+    normal force stays in ``window`` for ``hold_steps`` steps, the block ends lifted by
+    ``lift`` or more, and the force never exceeded ``crush`` N.
+
+    Attributes:
+        stiffness: Range of the plates' spring stiffness (N/m).
+        lift: Required lift height (m).
+        crush: Largest allowed per-finger normal force (N).
+        jitter: Half-range of the block's random placement on the table (m).
+    """
+
+    stiffness: tuple[float, float] = (800.0, 3200.0)
+    lift: float = 0.05
+    crush: float = 9.0
+    jitter: float = 0.03
+    name: str = field(init=False, default="TouchSqueeze")
+
+    #: Core half-extents (x, y = closing axis, z), plate half-thickness, plate travel (m).
+    CORE = (0.015, 0.012, 0.02)
+    PLATE = 0.003
+    TRAVEL = 0.009
+    HOME_XY = (TABLE_CENTRE[0] - 0.05, 0.0)
+
+    def add_objects(self, spec: Any) -> None:
+        mj = import_mujoco()
+        cx, cy, cz = self.CORE
+        body = spec.worldbody.add_body(name="block", pos=[*self.HOME_XY, cz])
+        body.add_freejoint(name="block_free")
+        body.add_geom(
+            name="block_core",
+            type=mj.mjtGeom.mjGEOM_BOX,
+            size=[cx, cy, cz],
+            mass=0.08,
+            rgba=[0.2, 0.45, 0.8, 1],
+            friction=[1.0, 0.005, 0.0001],
+        )
+        for side, sign in (("pos", 1.0), ("neg", -1.0)):
+            plate = body.add_body(name=f"plate_{side}", pos=[0, sign * (cy + self.PLATE), 0.002])
+            plate.add_joint(
+                name=f"plate_{side}",
+                type=mj.mjtJoint.mjJNT_SLIDE,
+                axis=[0, sign, 0],
+                range=[-self.TRAVEL, 0.0],
+                stiffness=1000.0,
+                damping=25.0,
+            )
+            plate.add_geom(
+                name=f"plate_{side}",
+                type=mj.mjtGeom.mjGEOM_BOX,
+                size=[cx, self.PLATE, cz - 0.002],
+                mass=0.05,
+                rgba=[0.85, 0.55, 0.2, 1],
+                friction=[1.5, 0.005, 0.0001],
+            )
+
+    def bind(self, scene: Scene) -> None:
+        mj, m = import_mujoco(), scene.model
+        self._body = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "block"))
+        self._qadr = _free_joint_qpos(m, self._body)
+        self._plates = [
+            int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_JOINT, f"plate_{s}")) for s in ("pos", "neg")
+        ]
+        self._plate_geoms = {
+            int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, f"plate_{s}")) for s in ("pos", "neg")
+        }
+
+    def reset(self, scene: Scene, data: Any, rng: np.random.Generator) -> None:
+        super().reset(scene, data, rng)
+        lo, hi = np.log(self.stiffness)
+        k = float(np.exp(rng.uniform(lo, hi)))
+        scene.model.jnt_stiffness[self._plates] = k
+        xy = np.asarray(self.HOME_XY) + rng.uniform(-self.jitter, self.jitter, size=2)
+        data.qpos[self._qadr : self._qadr + 7] = [*xy, self.CORE[2], 1, 0, 0, 0]
+        self.params = {"stiffness": k}
+        self._rest_z = self.CORE[2]
+        self._max_force = 0.0
+
+    def object_position(self, data: Any) -> np.ndarray:
+        return data.xpos[self._body].copy()
+
+    def update(self, scene: Scene, data: Any, touch: dict[str, GelTouch]) -> None:
+        super().update(scene, data, touch)
+        pos = data.xpos[self._body]
+        tcp = data.site_xpos[scene.tcp_site]
+        holds = [self._plate_geoms & t.geoms for t in touch.values()]
+        force = min(t.normal for t in touch.values())
+        self._max_force = max(self._max_force, max(t.normal for t in touch.values()))
+        self._mark("initialisation", np.linalg.norm(tcp[:2] - pos[:2]) < 0.015 and tcp[2] > pos[2])
+        self._mark("grasp", all(holds) and force > 1.0)
+        self._mark("task_attempt", all(holds) and force >= self.window[0])
+        in_window = all(holds) and self.window[0] <= force <= self.window[1]
+        self._in_window = self._in_window + 1 if in_window else 0
+        self._mark("task_completion", self._in_window >= self.hold_steps)
+        lifted = pos[2] - self._rest_z >= self.lift and all(holds)
+        if self._step >= self.horizon:
+            self.info = {"lift": float(pos[2] - self._rest_z), "max_force": self._max_force}
+            self._mark("task_termination", lifted and self._max_force <= self.crush)
+
+
+@dataclass
+class PressHold(Task):
+    """Press a grasped peg onto a spring-mounted platen to a force window and hold, then lift.
+
+    The platen's spring stiffness is hidden (log-uniform in ``stiffness``): a press depth that
+    gives the right force on one platen is wrong on another. The episode starts with the peg
+    in the closed hand over the platen. Success: the platen's normal force stays in ``window``
+    for ``hold_steps`` steps, and at the end the peg is off the platen and still in the hand.
+
+    Attributes:
+        stiffness: Range of the platen's spring stiffness (N/m).
+        jitter: Half-range of the platen's random placement (m).
+    """
+
+    stiffness: tuple[float, float] = (500.0, 2000.0)
+    window: tuple[float, float] = (6.0, 8.0)
+    horizon: int = 200
+    jitter: float = 0.03
+    name: str = field(init=False, default="PressHold")
+
+    PEG = (0.012, 0.01, 0.04)
+    #: Finger opening the hand holds the peg with (m): 6 mm of squeeze, ~15 N per finger.
+    HOLD_WIDTH = 0.006
+    PLATEN = (0.04, 0.04, 0.008)
+    PLATEN_XY = (TABLE_CENTRE[0] - 0.05, 0.0)
+    #: Platen top height at rest (m) and travel (m).
+    TOP = 0.04
+    TRAVEL = 0.025
+
+    def add_objects(self, spec: Any) -> None:
+        mj = import_mujoco()
+        frame = spec.worldbody.add_body(name="platen_base", pos=[*self.PLATEN_XY, 0.0])
+        frame.add_geom(
+            name="platen_post",
+            type=mj.mjtGeom.mjGEOM_CYLINDER,
+            size=[0.01, self.TOP / 2, 0],
+            pos=[0, 0, self.TOP / 2 - self.PLATEN[2]],
+            rgba=[0.3, 0.3, 0.3, 1],
+            contype=0,
+            conaffinity=0,
+        )
+        platen = frame.add_body(name="platen", pos=[0, 0, self.TOP - self.PLATEN[2]], gravcomp=1.0)
+        platen.add_joint(
+            name="platen",
+            type=mj.mjtJoint.mjJNT_SLIDE,
+            axis=[0, 0, 1],
+            range=[-self.TRAVEL, 0.0],
+            stiffness=1000.0,
+            damping=20.0,
+        )
+        platen.add_geom(
+            name="platen",
+            type=mj.mjtGeom.mjGEOM_BOX,
+            size=list(self.PLATEN),
+            mass=0.05,
+            rgba=[0.25, 0.6, 0.35, 1],
+        )
+        _add_free_box(
+            spec,
+            "peg",
+            self.PEG,
+            [0.3, 0.3, self.PEG[2]],
+            mass=0.2,
+            rgba=[0.8, 0.3, 0.3, 1],
+            friction=[1.5, 0.005, 0.0001],
+        )
+
+    def bind(self, scene: Scene) -> None:
+        mj, m = import_mujoco(), scene.model
+        self._base = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "platen_base"))
+        self._joint = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_JOINT, "platen"))
+        self._platen_geom = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "platen"))
+        self._peg_body = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "peg"))
+        self._peg_geom = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "peg"))
+        self._peg_qadr = _free_joint_qpos(m, self._peg_body)
+
+    def reset(self, scene: Scene, data: Any, rng: np.random.Generator) -> None:
+        super().reset(scene, data, rng)
+        lo, hi = np.log(self.stiffness)
+        k = float(np.exp(rng.uniform(lo, hi)))
+        scene.model.jnt_stiffness[self._joint] = k
+        xy = np.asarray(self.PLATEN_XY) + rng.uniform(-self.jitter, self.jitter, size=2)
+        scene.model.body_pos[self._base, :2] = xy
+        self.params = {"stiffness": k}
+
+    def in_hand_start(self, scene: Scene) -> tuple[np.ndarray, float]:
+        xy = self.platen_xy(scene)
+        return np.array([*xy, self.TOP + self.PEG[2] + 0.04]), self.HOLD_WIDTH
+
+    def place_in_hand(self, data: Any, tcp: np.ndarray) -> None:
+        data.qpos[self._peg_qadr : self._peg_qadr + 7] = [*tcp, 1, 0, 0, 0]
+
+    def platen_xy(self, scene: Scene) -> np.ndarray:
+        return scene.model.body_pos[self._base, :2].copy()
+
+    def platen_force(self, scene: Scene, data: Any) -> float:
+        return contact_normal(scene.model, data, [self._peg_geom], [self._platen_geom])
+
+    def update(self, scene: Scene, data: Any, touch: dict[str, GelTouch]) -> None:
+        super().update(scene, data, touch)
+        peg = data.xpos[self._peg_body]
+        in_hand = self._held(scene, data, touch, self._peg_body, self._peg_geom)
+        platen = self.platen_xy(scene)
+        force = self.platen_force(scene, data)
+        self._mark("initialisation", np.linalg.norm(peg[:2] - platen) < 0.02)
+        self._mark("grasp", in_hand)
+        self._mark("task_attempt", force > 0.5)
+        in_window = in_hand and self.window[0] <= force <= self.window[1]
+        self._in_window = self._in_window + 1 if in_window else 0
+        self._mark("task_completion", self._in_window >= self.hold_steps)
+        if self._step >= self.horizon:
+            self.info = {"in_hand": bool(in_hand), "platen_force": force}
+            self._mark("task_termination", in_hand and force < 0.1)
+
+
+@dataclass
+class Wipe(Task):
+    """Wipe a stain off a board with a grasped sponge, pressing within a force window.
+
+    The visually guided contact task: the stain (a grid of thin patches on a low-friction
+    board) lies somewhere new each episode, and only the cameras show where; each patch
+    disappears once the sponge has passed over it pressing with a normal force inside
+    ``window``. The episode starts with the sponge in the closed hand over the board's
+    centre. Success: at least ``coverage`` of the patches wiped, and at the end the sponge is
+    off the board and still in the hand. Nothing is hidden: the board is rigid, so the press
+    depth for a force is the same in every episode.
+
+    Attributes:
+        coverage: Fraction of the stain's patches that must be wiped.
+        crush: Largest allowed sponge-board normal force (N).
+        jitter: Half-range of the stain's random placement on the board (m).
+    """
+
+    window: tuple[float, float] = (3.0, 9.0)
+    horizon: int = 160
+    coverage: float = 0.9
+    crush: float = 15.0
+    jitter: float = 0.04
+    name: str = field(init=False, default="Wipe")
+    touch_dependent: bool = field(init=False, default=False)
+
+    #: Sponge half-extents (x, y = closing axis, z) (m) and the finger opening holding it.
+    SPONGE = (0.012, 0.01, 0.025)
+    HOLD_WIDTH = 0.006
+    BOARD = (0.1, 0.1, 0.005)
+    BOARD_XY = (TABLE_CENTRE[0] - 0.05, 0.0)
+    #: Stain patches (nx, ny) and the stain's half-extents (m).
+    CELLS = (6, 5)
+    STAIN = (0.018, 0.015)
+    STAIN_RGBA = (0.35, 0.2, 0.1, 1.0)
+
+    def add_objects(self, spec: Any) -> None:
+        mj = import_mujoco()
+        bx, by, bz = self.BOARD
+        spec.worldbody.add_geom(
+            name="board",
+            type=mj.mjtGeom.mjGEOM_BOX,
+            size=[bx, by, bz],
+            pos=[*self.BOARD_XY, bz],
+            rgba=[0.92, 0.92, 0.9, 1],
+            friction=[0.2, 0.005, 0.0001],
+        )
+        stain = spec.worldbody.add_body(name="stain", pos=[*self.BOARD_XY, 2 * bz], mocap=True)
+        nx, ny = self.CELLS
+        hx, hy = self.STAIN[0] / nx, self.STAIN[1] / ny
+        for i in range(nx):
+            for j in range(ny):
+                stain.add_geom(
+                    name=f"stain_{i}_{j}",
+                    type=mj.mjtGeom.mjGEOM_BOX,
+                    size=[hx, hy, 0.0005],
+                    pos=[-self.STAIN[0] + (2 * i + 1) * hx, -self.STAIN[1] + (2 * j + 1) * hy, 0],
+                    rgba=list(self.STAIN_RGBA),
+                    contype=0,
+                    conaffinity=0,
+                )
+        _add_free_box(
+            spec,
+            "sponge",
+            self.SPONGE,
+            [0.3, -0.3, self.SPONGE[2]],
+            mass=0.05,
+            rgba=[0.95, 0.8, 0.2, 1],
+            friction=[0.2, 0.005, 0.0001],
+        )
+
+    def bind(self, scene: Scene) -> None:
+        mj, m = import_mujoco(), scene.model
+        self._board = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "board"))
+        self._sponge_body = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "sponge"))
+        self._sponge = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "sponge"))
+        self._sponge_qadr = _free_joint_qpos(m, self._sponge_body)
+        self._mocap = int(m.body_mocapid[mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "stain")])
+        nx, ny = self.CELLS
+        self._cells = np.array(
+            [
+                mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, f"stain_{i}_{j}")
+                for i in range(nx)
+                for j in range(ny)
+            ]
+        )
+        self._cell_xy = m.geom_pos[self._cells, :2].copy()
+
+    @property
+    def board_top(self) -> float:
+        return 2 * self.BOARD[2]
+
+    def reset(self, scene: Scene, data: Any, rng: np.random.Generator) -> None:
+        super().reset(scene, data, rng)
+        xy = np.asarray(self.BOARD_XY) + rng.uniform(-self.jitter, self.jitter, size=2)
+        data.mocap_pos[self._mocap] = [*xy, self.board_top]
+        scene.model.geom_rgba[self._cells] = self.STAIN_RGBA
+        self._wiped = np.zeros(len(self._cells), dtype=bool)
+        self.params = {"stain_x": float(xy[0]), "stain_y": float(xy[1])}
+        self._stain_xy = xy
+        self._max_force = 0.0
+
+    def in_hand_start(self, scene: Scene) -> tuple[np.ndarray, float]:
+        tcp = [*self.BOARD_XY, self.board_top + self.SPONGE[2] + 0.06]
+        return np.array(tcp), self.HOLD_WIDTH
+
+    def place_in_hand(self, data: Any, tcp: np.ndarray) -> None:
+        data.qpos[self._sponge_qadr : self._sponge_qadr + 7] = [*tcp, 1, 0, 0, 0]
+
+    def stain_xy(self) -> np.ndarray:
+        """The stain's centre on the board (what the cameras show)."""
+        return self._stain_xy.copy()
+
+    def sponge_position(self, data: Any) -> np.ndarray:
+        return data.xpos[self._sponge_body].copy()
+
+    def board_force(self, scene: Scene, data: Any) -> float:
+        return contact_normal(scene.model, data, [self._sponge], [self._board])
+
+    @property
+    def wiped_fraction(self) -> float:
+        return float(self._wiped.mean())
+
+    def update(self, scene: Scene, data: Any, touch: dict[str, GelTouch]) -> None:
+        super().update(scene, data, touch)
+        sponge = data.xpos[self._sponge_body]
+        in_hand = self._held(scene, data, touch, self._sponge_body, self._sponge)
+        force = self.board_force(scene, data)
+        self._max_force = max(self._max_force, force)
+        bottom_z = sponge[2] - self.SPONGE[2]
+        rel = np.abs(self._cell_xy + self._stain_xy - sponge[:2])
+        under = (rel[:, 0] <= self.SPONGE[0]) & (rel[:, 1] <= self.SPONGE[1])
+        stain_extent = np.asarray(self.STAIN) + np.asarray(self.SPONGE[:2])
+        over = bool((np.abs(sponge[:2] - self._stain_xy) <= stain_extent).all())
+        if in_hand and self.window[0] <= force <= self.window[1]:
+            newly = under & ~self._wiped
+            if newly.any():
+                self._wiped |= newly
+                scene.model.geom_rgba[self._cells[newly], 3] = 0.0
+        self._mark("initialisation", over and bottom_z > self.board_top)
+        self._mark("grasp", in_hand)
+        self._mark("task_attempt", over and force > 0.5)
+        self._mark("task_completion", self.wiped_fraction >= self.coverage)
+        if self._step >= self.horizon:
+            self.info = {"wiped": self.wiped_fraction, "max_force": self._max_force}
+            ok = in_hand and force < 0.1 and self._max_force <= self.crush
+            self._mark("task_termination", ok)
+
+
+#: Task name -> class.
+TASKS: dict[str, type[Task]] = {"TouchSqueeze": TouchSqueeze, "PressHold": PressHold, "Wipe": Wipe}
+
+
+def make_task(name: str) -> Task:
+    """A fresh task by name (:data:`TASKS`)."""
+    if name not in TASKS:
+        raise KeyError(f"unknown sim task {name!r}; known: {sorted(TASKS)}")
+    return TASKS[name]()
