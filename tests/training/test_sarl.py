@@ -97,7 +97,9 @@ def test_sarl_decreases_and_loads_back(digit_episodes: list[Episode], tmp_path: 
     assert params_equal(loaded, encoder)
     x = torch.randn(2, 3, 32, 32)
     loaded.eval(), encoder.eval()
-    assert torch.allclose(loaded(x), encoder(x))
+    # Equal weights, different memory formats: the runtime trains in channels_last, the loaded
+    # copy is contiguous, and the two convolution kernels round differently.
+    torch.testing.assert_close(loaded(x), encoder(x), rtol=1e-4, atol=1e-5)
 
 
 def test_exact_resume(digit_episodes: list[Episode], tmp_path: Path) -> None:
