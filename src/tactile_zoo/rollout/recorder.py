@@ -44,7 +44,7 @@ from ..constants import (
 from ..data.hdf5 import Compression, EpisodeWriter, episode_path
 from ..validation import check_positive_int
 from .clock import Clock, MonotonicClock, RateLimiter, positive_float
-from .station import Observation, Station, StationSpec, check_observation
+from .station import Observation, Station, check_observation, station_spec
 from .sync import stream_ages, synchronize
 
 logger = logging.getLogger(__name__)
@@ -162,12 +162,7 @@ class Recorder:
         compression: Compression = None,
         clock: Clock | None = None,
     ) -> None:
-        spec = getattr(station, "spec", None)
-        if not isinstance(spec, StationSpec):
-            raise TypeError(
-                f"station: expected a Station with a StationSpec `spec`, got "
-                f"{type(station).__name__} with spec {type(spec).__name__}"
-            )
+        spec = station_spec(station)
         if compression not in ("gzip", "lzf", None):
             raise ValueError(f"compression must be 'gzip', 'lzf' or None, got {compression!r}")
         self.station = station

@@ -34,7 +34,7 @@ import numpy as np
 from ..constants import STATE_KEY
 from ..validation import check_positive_int
 from .clock import NS_PER_S, Clock, MonotonicClock, RateLimiter, positive_float
-from .station import Observation, Station, StationSpec, check_observation
+from .station import Observation, Station, StationSpec, check_observation, station_spec
 from .sync import stream_ages, synchronize
 
 logger = logging.getLogger(__name__)
@@ -191,12 +191,7 @@ class PolicyRunner:
         deadline_s: float | None = None,
         clock: Clock | None = None,
     ) -> None:
-        spec = getattr(station, "spec", None)
-        if not isinstance(spec, StationSpec):
-            raise TypeError(
-                f"station: expected a Station with a StationSpec `spec`, got "
-                f"{type(station).__name__} with spec {type(spec).__name__}"
-            )
+        spec = station_spec(station)
         preprocessor = getattr(policy, "preprocessor", None)
         if preprocessor is None or not callable(getattr(policy, "select_action", None)):
             raise TypeError(

@@ -144,6 +144,17 @@ class Station(Protocol):
     def close(self) -> None: ...
 
 
+def station_spec(station: object) -> StationSpec:
+    """The :class:`StationSpec` of ``station``; ``TypeError`` when it has none."""
+    spec = getattr(station, "spec", None)
+    if not isinstance(spec, StationSpec):
+        raise TypeError(
+            f"station: expected a Station with a StationSpec `spec`, got "
+            f"{type(station).__name__} with spec {type(spec).__name__}"
+        )
+    return spec
+
+
 def check_observation(obs: Observation, spec: StationSpec) -> None:
     """Raise naming the key when ``obs`` lacks a stream of ``spec`` or has the wrong shape."""
     missing = [k for k in spec.observation_keys() if k not in obs]
