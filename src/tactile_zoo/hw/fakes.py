@@ -16,8 +16,6 @@
 from __future__ import annotations
 
 import contextlib
-import socket
-import subprocess
 import sys
 import threading
 import time
@@ -26,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..rollout.process import server_process
 from .device import FrameDevice, import_sdk
 from .franka import FR3_HOME, FR3_Q_MAX, FR3_Q_MIN, GRIPPER_MAX_WIDTH
 
@@ -328,31 +327,10 @@ def franky_sim_server(host: str = "127.0.0.2", *, timeout_s: float = 60.0) -> It
     host once the robot port accepts connections, stops the process on exit.
 
     Two robots (a teleoperation leader and follower) need two servers on two loopback addresses,
-    e.g. ``127.0.0.2`` and ``127.0.0.3``.
+    e.g. ``127.0.0.2`` and ``127.0.0.3``. ``tactile_zoo.sim.server.SimServer`` serves the
+    simulator's scene (table, task objects, gels) the same way.
     """
     import_sdk("franky_sim", "franky_sim_server")
     cmd = [sys.executable, "-m", "franky_sim.run_server", "-s", "mujoco", "--hostname", host]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            if proc.poll() is not None:
-                out = proc.stdout.read() if proc.stdout else ""
-                raise RuntimeError(
-                    f"franky-sim on {host} exited ({proc.returncode}): {out[-2000:]}"
-                )
-            with socket.socket() as sock:
-                sock.settimeout(0.2)
-                if sock.connect_ex((host, FRANKA_ROBOT_PORT)) == 0:
-                    break
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"franky-sim on {host} did not come up within {timeout_s} s")
-            time.sleep(0.2)
+    with server_process(cmd, host, FRANKA_ROBOT_PORT, name="franky-sim", timeout_s=timeout_s):
         yield host
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()

@@ -154,10 +154,15 @@ class FrankaArm:
         return self
 
     def close(self) -> None:
-        """Stop any motion and drop the connection."""
+        """Stop any motion, abort a running gripper command and drop the connection."""
         with self._lock:
             if self._robot is None:
                 return
+            if self._gripper_thread is not None:
+                # A grasp blocks in libfranka until it ends (on franky-sim: never); left
+                # running, it outlives the connection and keeps polling a dead server.
+                self._gripper_thread.shutdown()
+                self._gripper_thread = None
             try:
                 self._robot.stop()
             except self._franky.Exception as err:
@@ -335,6 +340,7 @@ class _GripperThread:
         self._cond = threading.Condition()
         self._pending: bool | None = None
         self._busy = False
+        self._stopped = False
         self._thread = threading.Thread(target=self._loop, name=f"gripper-{arm.name}", daemon=True)
         self._thread.start()
 
@@ -350,11 +356,31 @@ class _GripperThread:
             except Exception as err:  # an abort that fails must not stop the control loop
                 logger.warning("%s: aborting the gripper command failed: %s", self._arm.name, err)
 
+    def shutdown(self, timeout_s: float = 5.0) -> None:
+        """Abort the running command (if any) and end the thread."""
+        with self._cond:
+            self._stopped, self._pending = True, None
+            busy = self._busy
+            self._cond.notify()
+        gripper = self._arm._gripper
+        if busy and gripper is not None:
+            try:
+                gripper.stop()
+            except Exception as err:  # closing must go on
+                logger.warning("%s: aborting the gripper command failed: %s", self._arm.name, err)
+        self._thread.join(timeout=timeout_s)
+        if self._thread.is_alive():
+            logger.warning(
+                "%s: the gripper command did not end within %s s", self._arm.name, timeout_s
+            )
+
     def _loop(self) -> None:
         while True:
             with self._cond:
-                while self._pending is None:
+                while self._pending is None and not self._stopped:
                     self._cond.wait()
+                if self._stopped or self._pending is None:
+                    return
                 closed, self._pending = self._pending, None
                 self._busy = True
             try:

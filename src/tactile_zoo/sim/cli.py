@@ -4,6 +4,7 @@ policy closed-loop with stage-wise success.
     tactile-zoo sim view --task TouchSqueeze --out sheet.png
     tactile-zoo sim record --task TouchSqueeze --episodes 20 --out demos/
     tactile-zoo sim eval --policy run/export --task TouchSqueeze --episodes 20 --json eval.json
+    tactile-zoo sim serve --task TouchSqueeze --host 127.0.0.2   # libfranka-protocol server
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from .server import add_arguments as add_server_arguments
+from .server import serve
 from .tasks import STAGES, TASKS
 
 
@@ -253,6 +256,17 @@ def add_parser(command: Callable[[str, str], argparse.ArgumentParser]) -> None:
     ev.add_argument("--camera-hw", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
     ev.add_argument("--json", help="write the results to this JSON file")
     ev.set_defaults(func=lambda a: cmd_eval(a, _write))
+    serve = sub.add_parser(
+        "serve", help="the scene under franky-sim's libfranka-protocol server (for FrankaArm)"
+    )
+    add_server_arguments(serve)
+    serve.set_defaults(func=cmd_serve)
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """Serve until Ctrl-C; status lines (JSON) on stdout."""
+    serve(args.task, args.host, seed=args.seed, realtime=args.realtime)
+    return 0
 
 
 def _write(text: str) -> None:

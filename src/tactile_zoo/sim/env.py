@@ -44,7 +44,9 @@ from .scene import (
 )
 from .tasks import Task, make_task
 
-#: ``mode`` values of :class:`SimStation` (the libfranka-protocol server mode is not built yet).
+#: ``mode`` values of :class:`SimStation`. Server mode (the scene under franky-sim's
+#: libfranka-protocol server, driven through ``tactile_zoo.hw.FrankaArm``) runs in a child
+#: process: :class:`tactile_zoo.sim.server.SimServer`.
 MODES = ("fast",)
 CLOCKS = ("host", "sim")
 #: Largest joint change per control step (rad): 1.5 rad/s at 30 Hz.
@@ -87,7 +89,8 @@ class SimStation:
         camera_hw: Camera frame size ``(H, W)``.
         tactile: Render the DIGIT frames (``False``: the observation has no tactile key).
         fidelity: ``"fast"`` (collision meshes) or ``"full"`` (visual meshes) rendering.
-        mode: ``"fast"`` only.
+        mode: ``"fast"`` only; the libfranka-protocol server mode is
+            :class:`tactile_zoo.sim.server.SimServer`.
         clock: ``"sim"`` or ``"host"`` time (see the module docstring).
     """
 
@@ -104,7 +107,8 @@ class SimStation:
         clock: str = "sim",
     ) -> None:
         if mode not in MODES:
-            raise ValueError(f"SimStation: mode must be one of {MODES}, got {mode!r}")
+            hint = " (server mode: tactile_zoo.sim.server.SimServer)" if mode == "server" else ""
+            raise ValueError(f"SimStation: mode must be one of {MODES}, got {mode!r}{hint}")
         if clock not in CLOCKS:
             raise ValueError(f"SimStation: clock must be one of {CLOCKS}, got {clock!r}")
         sources = dict(cameras) if isinstance(cameras, Mapping) else {c: c for c in cameras}
