@@ -128,6 +128,9 @@ class SimStation:
         self._renderer = None
         if self.cameras:
             check_rendering(self.model)
+            # The offscreen buffer at the frame size: llvmpipe clears and resolves the whole
+            # buffer on every render, so the scene's default 640x640 costs ~1 ms per frame.
+            self.model.vis.global_.offheight, self.model.vis.global_.offwidth = camera_hw
             self._renderer = mj.Renderer(self.model, *camera_hw)
             self._option = scene_option(self.scene)
         self._shaders = {s: DigitShader(seed=i) for i, s in enumerate(self.sensors)}

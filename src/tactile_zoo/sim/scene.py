@@ -254,11 +254,13 @@ def _add_world(mujoco: Any, spec: Any) -> None:
     spec.visual.global_.offheight = 640
     world = spec.worldbody
     world.add_light(pos=[0.5, 0.0, 1.5], dir=[0, 0, -1], castshadow=False, diffuse=[0.7] * 3)
+    # A flat box, not a plane: MuJoCo draws a plane as a grid of quads, which cost llvmpipe
+    # ~1.3 ms per 240x320 frame (a box is 12 triangles).
     world.add_geom(
         name="floor",
-        type=mujoco.mjtGeom.mjGEOM_PLANE,
-        size=[2, 2, 0.1],
-        pos=[0, 0, -0.75],
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[2, 2, 0.01],
+        pos=[0, 0, -0.76],
         rgba=[0.35, 0.37, 0.4, 1],
     )
     world.add_geom(
