@@ -6,6 +6,7 @@ import torch
 
 import tactile_zoo as tz
 from tactile_zoo.act import ACTConfig, ACTPolicy
+from tactile_zoo.act.preprocess import PreprocessorConfig
 
 CHUNK = 8
 ACTION_DIM = 3
@@ -46,6 +47,34 @@ def tiny_policy(
         encoder_kwargs=encoder_kwargs if tactile else None,
     )
     return ACTPolicy(tiny_config(**overrides), obs, action_dim=ACTION_DIM, state_dim=STATE_DIM)
+
+
+def station_policy(
+    cameras: tuple[str, ...] = ("front",),
+    *,
+    action_dim: int = 8,
+    state_dim: int = 8,
+    num_background_frames: int = 2,
+    **overrides: object,
+) -> ACTPolicy:
+    """A tiny policy for rollouts on a station: ``cameras`` and two ResNet-18 DIGITs at 32x32,
+    background frames for the tactile subtraction. The defaults are an FR3 station's layout
+    (7 joints + gripper in, 8 targets out). ``overrides`` go to :func:`tiny_config` (e.g.
+    ``n_action_steps=8, temporal_ensemble_coeff=None`` for chunked execution)."""
+    obs = tz.build(
+        "resnet18",
+        cameras=cameras,
+        dim=DIM,
+        vision_pretrained=False,
+        encoder_kwargs={"img_size": (32, 32)},
+    )
+    return ACTPolicy(
+        tiny_config(**overrides),
+        obs,
+        action_dim=action_dim,
+        state_dim=state_dim,
+        preprocessor=PreprocessorConfig(num_background_frames=num_background_frames),
+    )
 
 
 def tiny_batch(

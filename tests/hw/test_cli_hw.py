@@ -85,26 +85,9 @@ def test_run_policy_on_a_dry_run_station_writes_the_log(
 ) -> None:
     import json
 
-    import tactile_zoo as tz
-    from tactile_zoo.act import ACTPolicy
-    from tactile_zoo.act.preprocess import PreprocessorConfig
+    from ..act.tiny import station_policy
 
-    from ..act.tiny import tiny_config
-
-    obs = tz.build(
-        "resnet18",
-        cameras=("front",),
-        dim=32,
-        vision_pretrained=False,
-        encoder_kwargs={"img_size": (32, 32)},
-    )
-    policy = ACTPolicy(
-        tiny_config(),
-        obs,
-        action_dim=8,
-        state_dim=8,
-        preprocessor=PreprocessorConfig(num_background_frames=2),
-    )
+    policy = station_policy()
     policy.save_pretrained(tmp_path / "policy")
     cfg = {
         "station": {

@@ -146,30 +146,14 @@ def test_arm_hold_move_and_gripper(arms) -> None:
 
 
 def test_policy_runner_drives_the_simulated_follower_within_the_limits(arms, one_thread) -> None:
-    import tactile_zoo as tz
-    from tactile_zoo.act import ACTPolicy
-    from tactile_zoo.act.preprocess import PreprocessorConfig
     from tactile_zoo.hw import FakeDigit, FakeRealSense, FR3Station
     from tactile_zoo.rollout import PolicyRunner
 
-    from ..act.tiny import tiny_config
+    from ..act.tiny import station_policy
 
     _, follower = arms
     follower.move_to(np.asarray(FR3_HOME))
-    obs = tz.build(
-        "resnet18",
-        cameras=("front",),
-        dim=32,
-        vision_pretrained=False,
-        encoder_kwargs={"img_size": (32, 32)},
-    )
-    policy = ACTPolicy(
-        tiny_config(),
-        obs,
-        action_dim=8,
-        state_dim=8,
-        preprocessor=PreprocessorConfig(num_background_frames=2),
-    ).eval()
+    policy = station_policy().eval()
     # The station is not closed here: the module's last test closes the follower with it.
     station = FR3Station(
         follower,

@@ -13,9 +13,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import tactile_zoo as tz
 from tactile_zoo.act import ACTPolicy
-from tactile_zoo.act.preprocess import ObservationPreprocessor, PreprocessorConfig
+from tactile_zoo.act.preprocess import ObservationPreprocessor
 from tactile_zoo.data import EpisodeDataset
 from tactile_zoo.rollout import (
     FakeClock,
@@ -27,7 +26,7 @@ from tactile_zoo.rollout import (
 )
 from tactile_zoo.transforms import for_encoder
 
-from ..act.tiny import tiny_config
+from ..act.tiny import station_policy
 from .conftest import Scripted
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -44,19 +43,8 @@ def policy_spec() -> StationSpec:
 
 
 def _policy(**config: Any) -> ACTPolicy:
-    obs = tz.build(
-        "resnet18",
-        cameras=("wrist",),
-        dim=32,
-        vision_pretrained=False,
-        encoder_kwargs={"img_size": (32, 32)},
-    )
-    return ACTPolicy(
-        tiny_config(**config),
-        obs,
-        action_dim=3,
-        state_dim=3,
-        preprocessor=PreprocessorConfig(num_background_frames=NUM_BG),
+    return station_policy(
+        ("wrist",), action_dim=3, state_dim=3, num_background_frames=NUM_BG, **config
     )
 
 

@@ -5,33 +5,17 @@ from __future__ import annotations
 import cv2
 import pytest
 
-import tactile_zoo as tz
 import tactile_zoo.demo as demo
-from tactile_zoo.act import ACTPolicy
-from tactile_zoo.act.preprocess import PreprocessorConfig
 from tactile_zoo.sim.tasks import STAGES
 
-from ..act.tiny import tiny_config
+from .tiny import sim_policy
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_demo_policy_runs_closed_loop_in_the_simulator(tmp_path) -> None:
     # The demo's policy reads cameras ("wrist", "side"), as its synthetic episodes name them.
-    obs = tz.build(
-        "resnet18",
-        cameras=demo.CAMERAS,
-        dim=32,
-        vision_pretrained=False,
-        encoder_kwargs={"img_size": (32, 32)},
-    )
-    policy = ACTPolicy(
-        tiny_config(n_action_steps=8, temporal_ensemble_coeff=None),
-        obs,
-        action_dim=8,
-        state_dim=8,
-        preprocessor=PreprocessorConfig(num_background_frames=2),
-    )
+    policy = sim_policy(demo.CAMERAS)
     assert demo.sim_available()
     lines: list[str] = []
     sheet = tmp_path / "sheet.png"
