@@ -318,14 +318,7 @@ def test_compress_episode_rewrites_a_raw_file_losslessly(tmp_path: Path) -> None
         assert f["observations/images/wrist"].compression == "gzip"
     assert path.stat().st_size < raw_size
     assert not list(tmp_path.glob("*.partial"))
-    back = read_episode(path)
-    for name in ep.images:
-        np.testing.assert_array_equal(back.images[name], ep.images[name])
-    for name in ep.tactile:
-        np.testing.assert_array_equal(back.tactile[name], ep.tactile[name])
-    np.testing.assert_array_equal(back.action, ep.action)
-    np.testing.assert_array_equal(back.gripper_closed, ep.gripper_closed)
-    assert (back.task, back.sensor_serials, back.fps) == (ep.task, ep.sensor_serials, ep.fps)
+    _assert_equal(read_episode(path), ep)
 
 
 def test_compress_episodes_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -349,12 +349,19 @@ class _GripperThread:
             self._pending = closed
             busy = self._busy
             self._cond.notify()
+        if busy:
+            self._abort_running()
+
+    def _abort_running(self) -> None:
+        # libfranka's blocking grasp/move returns once stopped. An abort that fails must stop
+        # neither the control loop (request) nor closing (shutdown).
         gripper = self._arm._gripper
-        if busy and gripper is not None:
-            try:
-                gripper.stop()
-            except Exception as err:  # an abort that fails must not stop the control loop
-                logger.warning("%s: aborting the gripper command failed: %s", self._arm.name, err)
+        if gripper is None:
+            return
+        try:
+            gripper.stop()
+        except Exception as err:
+            logger.warning("%s: aborting the gripper command failed: %s", self._arm.name, err)
 
     def shutdown(self, timeout_s: float = 5.0) -> None:
         """Abort the running command (if any) and end the thread."""
@@ -362,12 +369,8 @@ class _GripperThread:
             self._stopped, self._pending = True, None
             busy = self._busy
             self._cond.notify()
-        gripper = self._arm._gripper
-        if busy and gripper is not None:
-            try:
-                gripper.stop()
-            except Exception as err:  # closing must go on
-                logger.warning("%s: aborting the gripper command failed: %s", self._arm.name, err)
+        if busy:
+            self._abort_running()
         self._thread.join(timeout=timeout_s)
         if self._thread.is_alive():
             logger.warning(
