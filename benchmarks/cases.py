@@ -19,6 +19,7 @@ import torch
 import tactile_zoo as tz
 from tactile_zoo.act import ACTConfig, ACTPolicy
 from tactile_zoo.act.ensemble import TemporalEnsembler
+from tactile_zoo.encoders.batchnorm import live_fold_frozen_batchnorm
 from tactile_zoo.training.speed import build_adamw, to_channels_last
 from tactile_zoo.transforms import for_encoder
 
@@ -277,8 +278,10 @@ def train_step(
     dtype: str,
     *,
     channels_last: bool = True,
+    fold_frozen_bn: bool = True,
 ):
-    """One optimiser step of ACT as :func:`tactile_zoo.training.fit` runs it (concat fusion).
+    """One optimiser step of ACT as :func:`tactile_zoo.training.fit` runs it (concat fusion):
+    channels-last weights, frozen BatchNorms folded on the fly, fused AdamW, clipping.
 
     ResNet-18 and SARL train with the policy; the other encoders stay frozen (their default).
     """
@@ -286,6 +289,8 @@ def train_step(
     policy = build_policy(encoder, "concat", sizes, **extra).to(device).train()
     if channels_last:
         to_channels_last(policy)
+    if fold_frozen_bn:  # what fit() does for the run's duration (RunConfig.fold_frozen_bn)
+        live_fold_frozen_batchnorm(policy)
     batch = _observation(policy.obs_encoder, sizes.train_batch, sizes, device)
     k = policy.config.chunk_size
     g = torch.Generator().manual_seed(2)
@@ -311,4 +316,5 @@ def train_step(
     optimizer.zero_grad(set_to_none=True)
     trainable = sum(p.numel() for p in params) / 1e6
     layout = "channels_last" if channels_last else "contiguous"
-    return step, flops, f"batch {sizes.train_batch}, {trainable:.1f}M trainable, {layout}"
+    bn = "BatchNorm folded" if fold_frozen_bn else "BatchNorm unfolded"
+    return step, flops, f"batch {sizes.train_batch}, {trainable:.1f}M trainable, {layout}, {bn}"

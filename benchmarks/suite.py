@@ -428,10 +428,14 @@ class Suite:
                 )
         if (
             s.train_contiguous and "resnet18" in encoders
-        ):  # what channels_last buys (the runtime's default is on)
+        ):  # what channels_last and the BatchNorm fold buy (the runtime's defaults are on)
             train.append(
                 ("resnet18 (contiguous)", "fp32", s.train_batch,
                  lambda: cases.train_step("resnet18", s, dev, "fp32", channels_last=False))
+            )  # fmt: skip
+            train.append(
+                ("resnet18 (BatchNorm unfolded)", "fp32", s.train_batch,
+                 lambda: cases.train_step("resnet18", s, dev, "fp32", fold_frozen_bn=False))
             )  # fmt: skip
         self.interleaved("train_step", train, self.peer_spec("train", s.train_batch))
 

@@ -72,6 +72,11 @@ def check_float(x: torch.Tensor, name: str) -> None:
 
 def check_finite(x: torch.Tensor, name: str) -> None:
     """``x`` must contain no NaN or infinity."""
+    # A finite sum proves every entry finite (a NaN or an infinity makes the sum NaN or
+    # infinite) in one reduction, where isfinite() takes several passes over an image batch;
+    # only a non-finite sum (possibly an overflow of huge finite values) needs the exact test.
+    if x.is_floating_point() and bool(torch.isfinite(x.sum())):
+        return
     if not bool(torch.isfinite(x).all()):
         bad = int((~torch.isfinite(x)).sum())
         raise ValueError(f"{name}: expected finite values, got {bad} NaN/inf entries")

@@ -9,6 +9,7 @@ from typing import Any
 import pytest
 import torch
 
+from tactile_zoo.encoders.batchnorm import LiveFoldedConv2d, conv_bn_pairs
 from tactile_zoo.training import RunConfig, runtime, speed
 from tactile_zoo.training.runtime import resolve_amp
 
@@ -16,7 +17,7 @@ from ..act.tiny import tiny_batch, tiny_policy
 from .test_runtime import TASKS, _task_config, episode_dirs  # noqa: F401  (fixture)
 
 
-@pytest.mark.parametrize("name", ["channels_last", "compile"])
+@pytest.mark.parametrize("name", ["channels_last", "fold_frozen_bn", "compile"])
 def test_switches_must_be_booleans(name: str) -> None:
     with pytest.raises(ValueError, match=f"RunConfig.{name} must be true or false"):
         RunConfig(output_dir="o", **{name: "yes"})
@@ -24,8 +25,13 @@ def test_switches_must_be_booleans(name: str) -> None:
 
 def test_defaults_are_the_fast_safe_ones() -> None:
     run = RunConfig(output_dir="o")
-    assert (run.amp, run.channels_last, run.compile) == ("auto", True, False)
-    assert {"channels_last", "compile"} <= set(RunConfig.RESUMABLE)
+    assert (run.amp, run.channels_last, run.fold_frozen_bn, run.compile) == (
+        "auto",
+        True,
+        True,
+        False,
+    )
+    assert {"channels_last", "fold_frozen_bn", "compile"} <= set(RunConfig.RESUMABLE)
 
 
 def test_bf16_is_refused_where_the_cpu_lacks_it(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -86,13 +92,24 @@ def test_every_switch_reaches_every_task(
         seen["compiled"] = module
 
         def call(*args: Any) -> Any:
-            # What the step sees: autocast on, 4-D weights channels-last.
+            # What the step sees: autocast on, 4-D weights channels-last, no frozen
+            # BatchNorm left unfolded after a convolution.
             four_d = [p for p in module.parameters() if p.dim() == 4]
+            unfolded = [
+                pair
+                for pair in conv_bn_pairs(module)
+                if type(getattr(pair[0], pair[2])).__name__ == "FrozenBatchNorm2d"
+            ]
             seen["forward"].append(
                 (
                     torch.is_autocast_enabled("cpu"),
                     all(p.is_contiguous(memory_format=torch.channels_last) for p in four_d),
+                    not unfolded,
                 )
+            )
+            seen["live_folded"] = max(
+                seen.get("live_folded", 0),
+                sum(type(m) is LiveFoldedConv2d for m in module.modules()),
             )
             return module(*args)
 
@@ -106,7 +123,10 @@ def test_every_switch_reaches_every_task(
     train_from_config(_task_config(task, tmp_path / "run", episode_dirs, **overrides))
     assert seen["channels_last"] is seen["compiled"], "the task itself, before compiling"
     assert seen["optimizer"].defaults["fused"] is True
-    assert seen["forward"] and all(a and cl for a, cl in seen["forward"]), seen["forward"]
+    assert seen["forward"] and all(all(checks) for checks in seen["forward"]), seen["forward"]
+    if task == "act":  # its tiny ResNet cameras have frozen BatchNorms; folded only while training
+        assert seen["live_folded"] > 0
+    assert not any(type(m) is LiveFoldedConv2d for m in seen["compiled"].modules())
 
 
 #: bf16 training's loss may differ from fp32's by this much (relative) at every one of the 50

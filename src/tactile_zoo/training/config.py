@@ -58,6 +58,10 @@ class RunConfig:
         channels_last: Store the task's 4-D weights channels-last, so convolutions run in
             oneDNN's / cuDNN's fast layout (the same arithmetic; about 10% of an fp32 ACT step on
             the CPU, more under bf16). Checkpoints hold the same values either way.
+        fold_frozen_bn: Fold every frozen BatchNorm into the convolution before it for the
+            duration of training (``W * s`` computed per step: two passes over each activation
+            fewer forward, one backward; parameters, buffers and checkpoints unchanged; the
+            same gradients up to float rounding).
         compile: Run the task's forward through ``torch.compile`` (opt-in: the first steps pay
             the compilation, minutes on a small CPU; needs a C++ compiler on the CPU).
         grad_clip: Maximum global gradient norm; ``None`` uses the task's default (ACT: its
@@ -84,6 +88,7 @@ class RunConfig:
     device: str = "auto"
     amp: AmpMode = "auto"
     channels_last: bool = True
+    fold_frozen_bn: bool = True
     compile: bool = False
     grad_clip: float | None = None
     log_every: int = 10
@@ -107,6 +112,7 @@ class RunConfig:
         "resume",
         "device",
         "channels_last",
+        "fold_frozen_bn",
         "compile",
         "loggers",
         "wandb_project",
@@ -125,7 +131,7 @@ class RunConfig:
                 raise ValueError(f"RunConfig.{name} must be an int >= 0, got {value!r}")
         if self.amp not in ("auto", "off", "bf16", "fp16"):
             raise ValueError(f"RunConfig.amp must be auto, off, bf16 or fp16, got {self.amp!r}")
-        for name in ("channels_last", "compile"):
+        for name in ("channels_last", "fold_frozen_bn", "compile"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
                     f"RunConfig.{name} must be true or false, got {getattr(self, name)!r}"

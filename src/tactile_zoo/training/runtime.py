@@ -15,7 +15,8 @@ What it guarantees for every task:
 - **Mixed precision, accumulation, clipping**: autocast (bf16, or fp16 with a gradient scaler),
   ``no_sync`` on all but the last micro-batch, global-norm clipping.
 - **Speed settings for every task** (:mod:`.speed`): fused AdamW where torch has it for the
-  device (else foreach), channels-last weights (``RunConfig.channels_last``), and the opt-in
+  device (else foreach), channels-last weights (``RunConfig.channels_last``), frozen BatchNorms
+  folded into their convolutions while training (``RunConfig.fold_frozen_bn``), and the opt-in
   ``torch.compile`` (``RunConfig.compile``).
 - **Loud failures**: a non-finite loss stops the run naming the step; Ctrl-C in a one-process
   run writes a checkpoint of the last completed step and logs how to resume.
@@ -52,7 +53,7 @@ from .checkpoint import (
     truncate_metrics,
 )
 from .config import RunConfig, check_same_settings, to_plain
-from .speed import build_adamw, compile_model, to_channels_last
+from .speed import build_adamw, compile_model, folded_frozen_batchnorm, to_channels_last
 from .task import TrainingTask
 
 logger = logging.getLogger(__name__)
@@ -251,13 +252,20 @@ def fit(task: TrainingTask, run: RunConfig) -> FitResult:
         raise TypeError(f"run must be a RunConfig, got {type(run).__name__}")
     ctx = distributed.setup(run.device)
     try:
-        return _fit(task, run, ctx)
+        # Holds what _fit changes on the task only while it trains (the live BatchNorm fold).
+        with contextlib.ExitStack() as while_training:
+            return _fit(task, run, ctx, while_training)
     finally:
         task.close()
         ctx.close()
 
 
-def _fit(task: TrainingTask, run: RunConfig, ctx: distributed.DistContext) -> FitResult:
+def _fit(
+    task: TrainingTask,
+    run: RunConfig,
+    ctx: distributed.DistContext,
+    while_training: contextlib.ExitStack,
+) -> FitResult:
     output_dir = Path(run.output_dir)
     batch_size = run.batch_size or task.default_batch_size
     shards = ctx.world_size * run.grad_accum
@@ -290,6 +298,7 @@ def _fit(task: TrainingTask, run: RunConfig, ctx: distributed.DistContext) -> Fi
     task.to(ctx.device)
     if run.channels_last:
         to_channels_last(task)
+    folded = while_training.enter_context(folded_frozen_batchnorm(task, run.fold_frozen_bn))
     optimizer = build_adamw(task.param_groups(), **task.optimizer_defaults())
     params = [p for g in optimizer.param_groups for p in g["params"]]
     amp_dtype, needs_scaler = resolve_amp(run.amp, ctx.device)
@@ -343,7 +352,8 @@ def _fit(task: TrainingTask, run: RunConfig, ctx: distributed.DistContext) -> Fi
         sinks = _Sinks(run, output_dir, settings)
         logger.info(
             "training %s: steps %d..%d, global batch %d (%d process(es) x %d micro-batch(es)), "
-            "device %s, amp %s, channels_last %s, compile %s, %.2fM trainable parameters",
+            "device %s, amp %s, channels_last %s, %d frozen BatchNorms folded, compile %s, "
+            "%.2fM trainable parameters",
             task.describe(),
             start + 1,
             run.steps,
@@ -353,6 +363,7 @@ def _fit(task: TrainingTask, run: RunConfig, ctx: distributed.DistContext) -> Fi
             ctx.device,
             amp_dtype or "off",
             run.channels_last,
+            folded,
             run.compile,
             sum(p.numel() for p in params) / 1e6,
         )

@@ -5,6 +5,8 @@ implementation, the weights' memory format and the opt-in ``torch.compile``.
   for the parameters' device (CPU and CUDA in torch >= 2.4), else ``foreach=True`` (one kernel
   per parameter group and operation instead of a Python loop over parameters).
 - :func:`to_channels_last`: 4-D weights channels-last (``RunConfig.channels_last``).
+- :func:`folded_frozen_batchnorm`: frozen BatchNorms folded into their convolutions while the
+  task trains (``RunConfig.fold_frozen_bn``; :mod:`tactile_zoo.encoders.batchnorm`).
 - :func:`compile_model`: ``torch.compile`` of the module the runtime calls
   (``RunConfig.compile``).
 
@@ -21,6 +23,8 @@ from typing import Any
 
 import torch
 from torch import nn
+
+from ..encoders.batchnorm import live_folded_batchnorm
 
 logger = logging.getLogger(__name__)
 
@@ -50,6 +54,17 @@ def to_channels_last(module: nn.Module) -> nn.Module:
     if not isinstance(module, nn.Module):
         raise TypeError(f"to_channels_last expects an nn.Module, got {type(module).__name__}")
     return module.to(memory_format=torch.channels_last)
+
+
+def folded_frozen_batchnorm(module: nn.Module, enabled: bool = True) -> Any:
+    """Context manager: every frozen BatchNorm of ``module`` that follows a convolution is
+    folded into it on the fly (``conv(x, W * s, b * s + t)``) until exit; the module's
+    parameters, buffers and state dict are unchanged throughout. Yields the number of pairs."""
+    if not isinstance(module, nn.Module):
+        raise TypeError(
+            f"folded_frozen_batchnorm expects an nn.Module, got {type(module).__name__}"
+        )
+    return live_folded_batchnorm(module, enabled)
 
 
 def compile_model(module: nn.Module, device: torch.device) -> Callable[..., Any]:
