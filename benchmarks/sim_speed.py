@@ -6,10 +6,12 @@ Targets (issue 13): a tactile image < 1.5 ms; >= 80 env steps/s with both camera
 DIGIT frames at 240x320 (fast mode, collision meshes drawn). Each env step of the scripted
 TouchSqueeze expert is timed in three parts: physics (``apply``: 17 substeps, the stage
 detectors, the contact forces), camera renders and DIGIT frames (``observe``). The expert's
-own IK is excluded (a policy replaces it). The load average is recorded: on a shared machine
-other processes slow every wall-clock number here, so each is reported twice: wall time and
-this process's CPU time (``time.process_time``: all its threads, llvmpipe's included), which
-is what the step would take on an idle core.
+own IK is excluded (a policy replaces it). ``observe_threads`` times ``observe`` as the
+station runs it (each camera renders on its own thread while the DIGIT frames are shaded)
+against the same work done serially, alternated step by step on the same states. The load
+average is recorded: on a shared machine other processes slow every wall-clock number here, so
+each is reported twice: wall time and this process's CPU time (``time.process_time``: all its
+threads, llvmpipe's included).
 """
 
 from __future__ import annotations
@@ -100,6 +102,50 @@ def env_speed(task: str, episodes: int, camera_hw: tuple[int, int]) -> dict[str,
     }
 
 
+def parallel_observe_gain(task: str, episodes: int, camera_hw: tuple[int, int]) -> dict[str, float]:
+    """``observe`` as the station runs it (the two cameras on their render threads while the
+    DIGIT frames are shaded on the calling thread) against the same work one piece after the
+    other, alternated step by step on the same states so that load changes hit both alike."""
+    from tactile_zoo.sim.env import SimStation
+    from tactile_zoo.sim.experts import make_expert
+
+    station = SimStation(task, seed=0, camera_hw=camera_hw)
+    expert = make_expert(station)
+    renderers = station._renderers
+    assert renderers is not None
+
+    def serial() -> None:
+        for camera in station.cameras:
+            renderers.start(station.data, station._option, {camera: camera})[camera].result()
+        for sensor in station.sensors:
+            station.tactile_frame(sensor)
+
+    def parallel() -> None:
+        station._obs = None
+        station.observe()
+
+    times: dict[str, list[float]] = {"serial": [], "parallel": []}
+    for _ in range(episodes):
+        obs = station.reset()
+        expert.reset(obs)
+        while not station.done:
+            station.apply(expert(obs))
+            obs = station.observe()
+            order = [("serial", serial), ("parallel", parallel)]
+            for name, fn in order if len(times["serial"]) % 2 else order[::-1]:
+                start = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - start)
+    station.close()
+    serial_ms = 1e3 * statistics.median(times["serial"])
+    parallel_ms = 1e3 * statistics.median(times["parallel"])
+    return {
+        "serial_observe_ms": round(serial_ms, 3),
+        "parallel_observe_ms": round(parallel_ms, 3),
+        "serial_over_parallel": round(serial_ms / parallel_ms, 2),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=2)
@@ -110,6 +156,7 @@ def main(argv: list[str] | None = None) -> int:
 
     mujoco = import_mujoco()
     result = env_speed(args.task, args.episodes, (240, 320))
+    result["observe_threads"] = parallel_observe_gain(args.task, args.episodes, (240, 320))
     result.update(
         mujoco=mujoco.__version__,
         gl=os.environ.get("MUJOCO_GL"),

@@ -5,7 +5,9 @@ gravity compensation track the joint targets, the finger servo the opening, and 
 ``mj_step(model, data, SUBSTEPS)`` call advances a control step (sensors are switched off for
 all but the last substep, since only the last reading is used). Observations follow the
 station protocol: two RGB cameras, two DIGIT frames (:mod:`tactile_zoo.sim.digit`), the 7 joint
-positions + finger opening, and the gripper flag.
+positions + finger opening, and the gripper flag. Each camera renders on a thread of its own
+while the DIGIT frames are shaded on the caller's (about 1.3x faster than one after the other
+on two cores; ``benchmarks/sim_speed.py``).
 
 Time: with ``clock="sim"`` (default) the station's :attr:`SimStation.clock` is a
 :class:`SimClock` on the simulated time, which the
@@ -17,7 +19,10 @@ stamps ``time.monotonic_ns()`` and paces at real time, as a hardware station doe
 
 from __future__ import annotations
 
+import contextlib
+import weakref
 from collections.abc import Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -75,6 +80,44 @@ class SimClock:
         self._offset_ns = self.now_ns() + 1
 
 
+class _CameraRenderers:
+    """One offscreen renderer per camera stream, each created, drawn and closed on a thread of
+    its own (a GL context is current in one thread). llvmpipe spends most of a frame in the
+    thread that draws it, so two cameras on two threads render side by side on two cores; the
+    scenes are built (``mjv_updateScene``, which uses ``data``'s scratch stack) on the caller's
+    thread first, so MuJoCo never touches ``data`` from two threads."""
+
+    def __init__(self, mj: Any, model: Any, streams: Sequence[str], hw: tuple[int, int]) -> None:
+        self._threads = {
+            s: ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"tactile_zoo-render-{s}")
+            for s in streams
+        }
+        self._renderers = {
+            s: t.submit(mj.Renderer, model, *hw).result() for s, t in self._threads.items()
+        }
+
+    def start(self, data: Any, option: Any, cameras: Mapping[str, str]) -> dict[str, Future[np.ndarray]]:
+        """Build each stream's scene from ``data`` here, then render them all on their threads;
+        ``cameras`` maps stream names (or any renderer's name, for other scene cameras) to
+        scene cameras."""
+        for stream, camera in cameras.items():
+            self._renderers[stream].update_scene(data, camera=camera, scene_option=option)
+        return {s: self._threads[s].submit(self._renderers[s].render) for s in cameras}
+
+    def any_stream(self) -> str:
+        return next(iter(self._renderers))
+
+    def close(self) -> None:
+        """Release each renderer on its own thread and end the threads (idempotent)."""
+        for stream, thread in self._threads.items():
+            # At interpreter shutdown the threads are already gone (submit raises).
+            with contextlib.suppress(RuntimeError):
+                thread.submit(self._renderers[stream].close).result()
+            thread.shutdown(wait=False)
+        self._threads.clear()
+        self._renderers.clear()
+
+
 class SimStation:
     """The simulated FR3 + Franka Hand station with two cameras and two DIGITs.
 
@@ -125,13 +168,15 @@ class SimStation:
         self.cameras = tuple(sources)
         self._camera_source = sources
         self.sensors = tuple(FINGERS) if tactile else ()
-        self._renderer = None
+        self._renderers: _CameraRenderers | None = None
         if self.cameras:
             check_rendering(self.model)
             # The offscreen buffer at the frame size: llvmpipe clears and resolves the whole
             # buffer on every render, so the scene's default 640x640 costs ~1 ms per frame.
             self.model.vis.global_.offheight, self.model.vis.global_.offwidth = camera_hw
-            self._renderer = mj.Renderer(self.model, *camera_hw)
+            self._renderers = _CameraRenderers(mj, self.model, self.cameras, camera_hw)
+            # A station dropped without close() still releases its renderers on their threads.
+            weakref.finalize(self, self._renderers.close)
             self._option = scene_option(self.scene)
         self._shaders = {s: DigitShader(seed=i) for i, s in enumerate(self.sensors)}
         joints = [mj.mj_name2id(self.model, mj.mjtObj.mjOBJ_JOINT, n) for n in ARM_JOINTS]
@@ -210,9 +255,9 @@ class SimStation:
 
     def close(self) -> None:
         """Release the renderer."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        if self._renderers is not None:
+            self._renderers.close()
+            self._renderers = None
 
     # ------------------------------------------------------------------ simulator extras
     def touch(self) -> dict[str, GelTouch]:
@@ -245,11 +290,13 @@ class SimStation:
 
     def render_camera(self, camera: str) -> np.ndarray:
         """``(H, W, 3)`` uint8 RGB frame of ``camera`` (a scene camera or a stream name) now."""
-        if self._renderer is None:
+        if self._renderers is None:
             raise RuntimeError("SimStation was built with cameras=(): nothing to render")
-        camera = self._camera_source.get(camera, camera)
-        self._renderer.update_scene(self.data, camera=camera, scene_option=self._option)
-        return self._renderer.render()
+        stream = camera if camera in self._camera_source else self._renderers.any_stream()
+        scene_camera = self._camera_source.get(camera, camera)
+        return self._renderers.start(self.data, self._option, {stream: scene_camera})[
+            stream
+        ].result()
 
     def tactile_frame(self, sensor: str) -> np.ndarray:
         """``(320, 240, 3)`` uint8 BGR DIGIT frame of ``sensor`` now."""
@@ -294,11 +341,19 @@ class SimStation:
 
     def _render(self) -> dict[str, Any]:
         obs: dict[str, Any] = {}
+        # The cameras render on their threads while the DIGIT frames (numpy and OpenCV) are
+        # shaded here.
+        renders = (
+            self._renderers.start(self.data, self._option, self._camera_source)
+            if self._renderers is not None
+            else {}
+        )
+        tactile = {s: self.tactile_frame(s) for s in self.sensors}
         for camera in self.cameras:
-            obs[CAMERA_PREFIX + camera] = self.render_camera(camera)
+            obs[CAMERA_PREFIX + camera] = renders[camera].result()
             obs[timestamp_key(f"images.{camera}")] = self._stamp()
-        for sensor in self.sensors:
-            obs[TACTILE_PREFIX + sensor] = self.tactile_frame(sensor)
+        for sensor, frame in tactile.items():
+            obs[TACTILE_PREFIX + sensor] = frame
             obs[timestamp_key(f"tactile.{sensor}")] = self._stamp()
         obs[STATE_KEY] = np.array([*self.qpos, self.gripper_width], dtype=np.float32)
         obs[timestamp_key("state")] = self._stamp()
