@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..rollout.process import server_process
+from ..rollout.process import LIBFRANKA_ROBOT_PORT, server_process
 from .device import FrameDevice, import_sdk
 from .franka import FR3_HOME, FR3_Q_MAX, FR3_Q_MIN, GRIPPER_MAX_WIDTH
 
@@ -317,10 +317,6 @@ class FakeArm:
         self.connected = False
 
 
-#: Port of the libfranka robot protocol (franky-sim serves the gripper on 1338).
-FRANKA_ROBOT_PORT = 1337
-
-
 @contextlib.contextmanager
 def franky_sim_server(host: str = "127.0.0.2", *, timeout_s: float = 60.0) -> Iterator[str]:
     """Run franky-sim (MuJoCo, one FR3 + hand) in a subprocess bound to ``host``; yields the
@@ -332,5 +328,5 @@ def franky_sim_server(host: str = "127.0.0.2", *, timeout_s: float = 60.0) -> It
     """
     import_sdk("franky_sim", "franky_sim_server")
     cmd = [sys.executable, "-m", "franky_sim.run_server", "-s", "mujoco", "--hostname", host]
-    with server_process(cmd, host, FRANKA_ROBOT_PORT, name="franky-sim", timeout_s=timeout_s):
+    with server_process(cmd, host, LIBFRANKA_ROBOT_PORT, name="franky-sim", timeout_s=timeout_s):
         yield host

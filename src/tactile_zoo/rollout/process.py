@@ -15,6 +15,10 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 
+#: TCP port of libfranka's robot protocol: a robot server (franky-sim's, or the simulator's
+#: server mode) is up once it accepts here; the Franka Hand's protocol follows on 1338.
+LIBFRANKA_ROBOT_PORT = 1337
+
 
 def port_open(host: str, port: int, timeout_s: float = 0.2) -> bool:
     """Whether ``host:port`` accepts a TCP connection now."""

@@ -96,7 +96,9 @@ class _CameraRenderers:
             s: t.submit(mj.Renderer, model, *hw).result() for s, t in self._threads.items()
         }
 
-    def start(self, data: Any, option: Any, cameras: Mapping[str, str]) -> dict[str, Future[np.ndarray]]:
+    def start(
+        self, data: Any, option: Any, cameras: Mapping[str, str]
+    ) -> dict[str, Future[np.ndarray]]:
         """Build each stream's scene from ``data`` here, then render them all on their threads;
         ``cameras`` maps stream names (or any renderer's name, for other scene cameras) to
         scene cameras."""

@@ -37,15 +37,13 @@ from typing import Any
 
 import numpy as np
 
-from ..rollout.process import server_process
+from ..rollout.process import LIBFRANKA_ROBOT_PORT, server_process
 from ._gl import SIM_EXTRA_HINT, import_mujoco
 from .env import SimStation
 from .physics import gel_touch
 from .scene import CONTROL_HZ
 from .tasks import TASKS, Task, make_task
 
-#: Port that says a franky-sim robot server is up (libfranka's robot protocol).
-ROBOT_PORT = 1337
 #: Prefix of the child's status lines on stdout (each followed by one JSON object).
 STATUS_PREFIX = "tactile_zoo.sim.server "
 #: Physics time step of server mode (s): franky-sim's control loop is 1 kHz.
@@ -237,7 +235,7 @@ class SimServer:
         self._context = server_process(
             self.command(),
             self.host,
-            ROBOT_PORT,
+            LIBFRANKA_ROBOT_PORT,
             name="tactile_zoo sim server",
             timeout_s=self.timeout_s,
             on_line=self._on_line,
