@@ -128,8 +128,8 @@ class LiveFoldedConv2d(nn.Conv2d):
     """A ``Conv2d`` that applies its following frozen BatchNorm itself (class swapped in place
     by :func:`live_fold_frozen_batchnorm`; never constructed directly)."""
 
-    # A tuple, not an attribute: nn.Module would register the BatchNorm as a child, and the
-    # state dict would list its buffers twice.
+    # Held in a tuple: a module assigned directly would be registered as a child, and the
+    # state dict would list the BatchNorm's buffers twice.
     _folded_bn: tuple[nn.Module]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
