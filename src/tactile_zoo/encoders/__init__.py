@@ -22,9 +22,9 @@ _LAZY_ATTRS = {
     "UniTConfig": "unit",
     "UniTEncoder": "unit",
     "bf16_patch_conv_broken": "patchify",
+    "cpu_supports_bf16": "patchify",
     "fold_frozen_batchnorm": "batchnorm",
     "live_folded_batchnorm": "batchnorm",
-    "cpu_supports_bf16": "patchify",
     "use_matmul_patchify": "patchify",
 }
 _SUBMODULES = ("batchnorm", "patchify", "resnet", "sarl", "sparsh", "t3", "unit")

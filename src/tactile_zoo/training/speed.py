@@ -16,6 +16,7 @@ the runtime runs (``train_step`` in ``benchmarks/cases.py`` does).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import shutil
 from collections.abc import Callable, Iterable
@@ -56,7 +57,9 @@ def to_channels_last(module: nn.Module) -> nn.Module:
     return module.to(memory_format=torch.channels_last)
 
 
-def folded_frozen_batchnorm(module: nn.Module, enabled: bool = True) -> Any:
+def folded_frozen_batchnorm(
+    module: nn.Module, enabled: bool = True
+) -> contextlib.AbstractContextManager[int]:
     """Context manager: every frozen BatchNorm of ``module`` that follows a convolution is
     folded into it on the fly (``conv(x, W * s, b * s + t)``) until exit; the module's
     parameters, buffers and state dict are unchanged throughout. Yields the number of pairs."""
