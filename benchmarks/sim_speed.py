@@ -2,7 +2,8 @@
 
     PYTHONPATH=src python benchmarks/sim_speed.py --out benchmarks/results/sim_speed.json
 
-Targets (issue 13): a tactile image < 1.5 ms; >= 80 env steps/s with both cameras and both
+Targets (issue 13): a tactile image < 1.5 ms (``shader_by_stride`` times the shader at
+shading strides 2 and 4, alternated); >= 80 env steps/s with both cameras and both
 DIGIT frames at 240x320 (fast mode, collision meshes drawn). Each env step of the scripted
 TouchSqueeze expert is timed in three parts: physics (``apply``: 17 substeps, the stage
 detectors, the contact forces), camera renders and DIGIT frames (``observe``). The expert's
@@ -57,7 +58,25 @@ def tactile_cost(station, frames: int) -> dict[str, float]:
         out[name.replace("_ms", "_p90_ms")] = round(float(np.percentile(times, 90)), 3)
         out[name.replace("_ms", "_cpu_ms")] = round(float(np.mean(cpu)), 3)
     out["contact_depth_max_mm"] = round(float(depth.max()) * 1e3, 3)
+    out["shader_by_stride"] = shader_strides(depth, frames)
     return out
+
+
+def shader_strides(depth: np.ndarray, frames: int, strides: tuple[int, ...] = (2, 4)) -> dict:
+    """Median ms of the shader at each shading stride (frame pixels per shading pixel) on the
+    same depth grid, the strides alternated call by call so that load changes hit all alike."""
+    from tactile_zoo.sim.digit import DigitShader
+
+    shaders = {stride: DigitShader(stride=stride) for stride in strides}
+    times: dict[int, list[float]] = {stride: [] for stride in strides}
+    for shader in shaders.values():
+        shader.render(depth)
+    for i in range(frames):
+        for stride in strides if i % 2 else strides[::-1]:
+            start = time.perf_counter()
+            shaders[stride].render(depth)
+            times[stride].append((time.perf_counter() - start) * 1e3)
+    return {f"stride_{s}_ms": round(statistics.median(t), 3) for s, t in times.items()}
 
 
 def env_speed(task: str, episodes: int, camera_hw: tuple[int, int]) -> dict[str, float]:

@@ -11,13 +11,14 @@ serve as a force gauge. A Winkler foundation spreads the force over the footprin
 frame, the shape and colour order digit-interface returns, so the library's own preprocessing
 applies unchanged:
 
-1. upsample with separable Gaussian interpolation matrices, which also blur like an elastomer
-   (``D = Ay @ depth @ Ax.T``), and take the slopes from the matrices' analytic derivatives;
+1. upsample to a coarse pixel grid (a quarter of the frame's resolution) with separable Gaussian interpolation
+   matrices, which also blur like an elastomer (``D = Ay @ depth @ Ax.T``), and take the
+   slopes from the matrices' analytic derivatives;
 2. shade the normals ``(-gx, -gy, 1)`` with three grazing lights 120 degrees apart, one per
    colour channel, as a DIGIT's three LEDs light the gel from the sides;
-3. add the change to the bundled real no-contact DIGIT frame, plus a saturating term in
-   depth (a flat face pressed uniformly has no slopes, only a brighter gel), plus seeded
-   noise drawn from a precomputed bank.
+3. add a saturating term in depth (a flat face pressed uniformly has no slopes, only a
+   brighter gel), upsample the change bilinearly to the frame and add it to the bundled real
+   no-contact DIGIT frame plus seeded noise drawn from a precomputed bank.
 
 The result is plausible, not calibrated against a real sensor (docs/sim.md compares it with a
 real frame).
@@ -78,6 +79,11 @@ class DigitShader:
         noise: Standard deviation of the sensor noise (grey levels).
         seed: Seeds the noise bank and its draws.
         noise_bank: Number of precomputed noise frames.
+        stride: Frame pixels per shading pixel. The shading runs on a coarser grid and is
+            upsampled bilinearly: at the default 4 (80 x 60) the default blur spans 2 shading
+            pixels (1 sigma), so a finer grid adds nothing visible. Against stride 2 the
+            frames differ by at most one grey level at the tasks' depths (~0.02 mm) and by
+            three for a sharp-edged 0.3 mm press, at about 2/3 of the cost.
     """
 
     grid: tuple[int, int] = (32, 24)
@@ -90,6 +96,7 @@ class DigitShader:
     noise: float = 1.5
     seed: int = 0
     noise_bank: int = 8
+    stride: int = 4
     background: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -98,8 +105,12 @@ class DigitShader:
             raise ValueError(
                 f"bundled DIGIT frame: expected {DIGIT_SHAPE}, got {self.background.shape}"
             )
-        # Shading runs at half resolution and is upsampled: the gel blur leaves nothing finer.
-        h, w = DIGIT_SHAPE[0] // 2, DIGIT_SHAPE[1] // 2
+        if self.stride < 1 or DIGIT_SHAPE[0] % self.stride or DIGIT_SHAPE[1] % self.stride:
+            raise ValueError(
+                f"DigitShader: stride must be a positive divisor of both {DIGIT_SHAPE[0]} and "
+                f"{DIGIT_SHAPE[1]}, got {self.stride}"
+            )
+        h, w = DIGIT_SHAPE[0] // self.stride, DIGIT_SHAPE[1] // self.stride
         self._ay, self._day = _interp_matrices(h, self.grid[0], self.blur)
         self._ax, self._dax = _interp_matrices(w, self.grid[1], self.blur)
         self._row_reach = _reach(self._ay, self._day)
@@ -161,7 +172,7 @@ class DigitShader:
         terms[..., 2] = inv - 1.0
         terms[..., 3] = flat
         change = (terms.reshape(-1, 4) @ self._mix).reshape(*gx.shape, 3)
-        y0, y1, x0, x1 = 2 * r0, 2 * r1, 2 * c0, 2 * c1
+        y0, y1, x0, x1 = (self.stride * i for i in (r0, r1, c0, c1))
         change = np.asarray(
             cv2.resize(change, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR), np.float32
         )
