@@ -40,6 +40,12 @@ GRIPPER_MAX_WIDTH = 0.08
 DEFAULT_STIFFNESS = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
 DEFAULT_DAMPING = (50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0)
 
+# franky can lose a stop that arrives while an asynchronous motion is still starting; the
+# motion then runs on and an unbounded join (or the robot's destructor) waits forever. A stop
+# is therefore repeated until the motion has ended: this often, waiting this long each time.
+_STOP_TRIES = 50
+_STOP_WAIT_S = 0.1
+
 
 def _vec7(value: Any, what: str) -> np.ndarray:
     arr = np.asarray(value, np.float64)
@@ -164,8 +170,11 @@ class FrankaArm:
                 self._gripper_thread.shutdown()
                 self._gripper_thread = None
             try:
-                self._robot.stop()
-            except self._franky.Exception as err:
+                if self._mode is not None:
+                    self._halt(self._robot)
+                else:
+                    self._robot.stop()
+            except (self._franky.Exception, DeviceError) as err:
                 logger.warning("%s: stop on close failed: %s", self.name, err)
             self._robot, self._gripper, self._motion, self._mode = None, None, None, None
 
@@ -314,14 +323,25 @@ class FrankaArm:
                 self._stop_motion()
             self.track(q)
 
+    def _halt(self, robot: Any) -> None:
+        """Stop the running motion and wait until it has ended (see ``_STOP_TRIES``)."""
+        for _ in range(_STOP_TRIES):
+            try:
+                robot.stop()
+                if robot.join_motion(_STOP_WAIT_S):
+                    return
+            except self._franky.Exception as err:  # e.g. the torque signal had timed out
+                logger.info("%s: the previous motion ended with: %s", self.name, err)
+                return
+        raise DeviceError(
+            f"{self.name}: the running motion did not stop after {_STOP_TRIES} stops "
+            f"{_STOP_WAIT_S} s apart"
+        )
+
     def _stop_motion(self) -> None:
         robot = self._require()
         if self._mode is not None:
-            try:
-                robot.stop()
-                robot.join_motion()
-            except self._franky.Exception as err:  # e.g. the torque signal had timed out
-                logger.info("%s: the previous motion ended with: %s", self.name, err)
+            self._halt(robot)
         if robot.has_errors:
             self._call("recovering from errors", robot.recover_from_errors)
         self._motion, self._mode = None, None
