@@ -7,6 +7,7 @@ fire, and the block rises with the hand.
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import threading
 
@@ -47,9 +48,7 @@ def test_status_reports_what_the_stage_detectors_see() -> None:
     assert not STATUS_PREFIX.strip().startswith("{")
 
 
-@pytest.mark.slow
-def test_franka_arm_grasps_and_lifts_the_block_in_the_served_scene() -> None:
-    pytest.importorskip("franky", reason="franky-control (tactile-zoo[hw]) not installed")
+def _grasp_and_lift() -> None:
     from tactile_zoo.hw import FrankaArm
 
     task = make_task("TouchSqueeze")
@@ -82,6 +81,22 @@ def test_franka_arm_grasps_and_lifts_the_block_in_the_served_scene() -> None:
             arm.close()
     # close() aborts the grasp (franky-sim never ends one) and ends the gripper's thread.
     assert not [t for t in threading.enumerate() if t.name.startswith("gripper-")]
+
+
+@pytest.mark.slow
+def test_franka_arm_grasps_and_lifts_the_block_in_the_served_scene() -> None:
+    pytest.importorskip("franky", reason="franky-control (tactile-zoo[hw]) not installed")
+    # In a process of its own: after franky has driven a served-scene robot, other robots
+    # driven from the same process tracked badly (errors of 1-5 rad in
+    # tests/hw/test_franka_sim.py; see docs/sim.md). The child's traceback goes to stderr.
+    child = multiprocessing.get_context("spawn").Process(target=_grasp_and_lift)
+    child.start()
+    child.join(timeout=180)
+    if child.is_alive():
+        child.kill()
+        child.join()
+        pytest.fail("the grasp-and-lift run did not finish within 180 s")
+    assert child.exitcode == 0, f"the grasp-and-lift run failed (exit code {child.exitcode})"
 
 
 @pytest.mark.slow
