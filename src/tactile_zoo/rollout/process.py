@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import os
 import socket
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -18,6 +20,24 @@ from collections.abc import Callable, Iterator, Sequence
 #: TCP port of libfranka's robot protocol: a robot server (franky-sim's, or the simulator's
 #: server mode) is up once it accepts here; the Franka Hand's protocol follows on 1338.
 LIBFRANKA_ROBOT_PORT = 1337
+
+# Run before the server's own command (Linux): SIGTERM the process when its parent dies, even
+# by SIGKILL or a crash, which skip server_process's cleanup; left running, a robot server's
+# 1 kHz loop keeps burning a core. PR_SET_PDEATHSIG (1) survives the exec; a parent that died
+# before the prctl is caught by the parent-pid check.
+_DIE_WITH_PARENT = (
+    "import ctypes, os, signal, sys\n"
+    "ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)\n"
+    "if os.getppid() != int(sys.argv[1]):\n"
+    "    sys.exit(0)\n"
+    "os.execvp(sys.argv[2], sys.argv[2:])\n"
+)
+
+
+def _dies_with_parent(cmd: Sequence[str]) -> list[str]:
+    if not sys.platform.startswith("linux"):
+        return list(cmd)
+    return [sys.executable, "-c", _DIE_WITH_PARENT, str(os.getpid()), *cmd]
 
 
 def port_open(host: str, port: int, timeout_s: float = 0.2) -> bool:
@@ -40,6 +60,10 @@ def server_process(
     """Run ``cmd`` and yield the process once ``host:port`` accepts connections; terminate it
     on exit (kill after 10 s).
 
+    On Linux the child is also terminated when this process dies without cleaning up (killed,
+    crashed). The signal follows the *thread* that entered this context: enter it on a thread
+    that outlives the server (the main thread, typically).
+
     The child's stdout and stderr are read on a thread for its whole life: a child that
     prints (franky-sim logs, status lines) would otherwise block on a full pipe and stall its
     control loop. Each line goes to ``on_line``; the last 50 are kept for error messages.
@@ -57,7 +81,11 @@ def server_process(
         TimeoutError: The port did not open within ``timeout_s`` (with its last output).
     """
     proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
+        _dies_with_parent(cmd),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        bufsize=1,
     )
     tail: collections.deque[str] = collections.deque(maxlen=50)
 
