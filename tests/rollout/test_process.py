@@ -1,6 +1,5 @@
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import textwrap
@@ -12,12 +11,6 @@ import pytest
 from tactile_zoo.rollout.process import port_open, server_process
 
 HOST = "127.0.0.1"
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind((HOST, 0))
-        return int(sock.getsockname()[1])
 
 
 def _listener(port: int, delay_s: float = 0.0) -> list[str]:
@@ -42,8 +35,8 @@ def _alive(pid: int) -> bool:
     return "Z" not in state.split()[1]
 
 
-def test_yields_once_the_port_accepts_and_stops_the_server_on_exit() -> None:
-    port = _free_port()
+def test_yields_once_the_port_accepts_and_stops_the_server_on_exit(free_port: int) -> None:
+    port = free_port
     lines: list[str] = []
     with server_process(_listener(port, 0.5), HOST, port, name="stub", on_line=lines.append) as p:
         assert port_open(HOST, port)
@@ -52,27 +45,28 @@ def test_yields_once_the_port_accepts_and_stops_the_server_on_exit() -> None:
     assert lines == ["starting"]
 
 
-def test_a_server_that_exits_early_reports_its_last_output() -> None:
+def test_a_server_that_exits_early_reports_its_last_output(free_port: int) -> None:
     cmd = [sys.executable, "-c", "print('no licence found'); raise SystemExit(3)"]
     with (
         pytest.raises(RuntimeError, match=r"stub on 127.0.0.1 exited \(3\)[^$]*no licence found"),
-        server_process(cmd, HOST, _free_port(), name="stub"),
+        server_process(cmd, HOST, free_port, name="stub"),
     ):
         pass
 
 
-def test_a_server_that_never_listens_times_out() -> None:
+def test_a_server_that_never_listens_times_out(free_port: int) -> None:
+    # The listener would open the port only after 60 s; it is stopped long before.
     with (
         pytest.raises(TimeoutError, match="did not come up within 0.5 s"),
-        server_process(_listener(_free_port(), 60), HOST, _free_port(), name="s", timeout_s=0.5),
+        server_process(_listener(free_port, 60), HOST, free_port, name="s", timeout_s=0.5),
     ):
         pass
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
-def test_the_server_dies_with_a_killed_parent() -> None:
+def test_the_server_dies_with_a_killed_parent(free_port: int) -> None:
     # SIGKILL skips every cleanup: without the parent-death signal the server runs on.
-    port = _free_port()
+    port = free_port
     parent = textwrap.dedent(
         f"""
         import os, signal, sys
