@@ -11,9 +11,9 @@ serve as a force gauge. A Winkler foundation spreads the force over the footprin
 frame, the shape and colour order digit-interface returns, so the library's own preprocessing
 applies unchanged:
 
-1. upsample to a coarse pixel grid (a quarter of the frame's resolution) with separable Gaussian interpolation
-   matrices, which also blur like an elastomer (``D = Ay @ depth @ Ax.T``), and take the
-   slopes from the matrices' analytic derivatives;
+1. upsample to a coarse pixel grid (a quarter of the frame's resolution) with separable
+   Gaussian interpolation matrices, which also blur like an elastomer
+   (``D = Ay @ depth @ Ax.T``), and take the slopes from the matrices' analytic derivatives;
 2. shade the normals ``(-gx, -gy, 1)`` with three grazing lights 120 degrees apart, one per
    colour channel, as a DIGIT's three LEDs light the gel from the sides;
 3. add a saturating term in depth (a flat face pressed uniformly has no slopes, only a
