@@ -3,7 +3,7 @@
 Layers, lowest first (a module may import its own layer and the ones below):
 
 0. core: constants, protocols, registry, hub, validation, components, assets, pos_embed,
-   config_files.
+   config_files, signals.
 1. components: encoders.*, fusion.*, transforms, data.*. Inside the layer, data.* stands on core
    alone (it is the storage format every other part reads), and fusion must not import data:
    a fusion combines features, it does not know where episodes come from.
@@ -64,6 +64,7 @@ CLASSIFICATION: dict[str, str] = {
     "tactile_zoo.assets": "core",
     "tactile_zoo.pos_embed": "core",
     "tactile_zoo.config_files": "core",
+    "tactile_zoo.signals": "core",
     "tactile_zoo.encoders": "encoders",
     "tactile_zoo.fusion": "fusion",
     "tactile_zoo.transforms": "transforms",

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any, cast
 import torch
 
 from .registry import ENCODERS, FUSIONS, Entry
+from .signals import terminate_as_interrupt
 
 if TYPE_CHECKING:
     from .protocols import InputSpec
@@ -485,7 +486,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     try:
-        return int(args.func(args))
+        # SIGTERM/SIGHUP (docker stop, systemd, SLURM, a lost ssh session) take the Ctrl-C path
+        # of every command: the station held, the episode flagged, the resume checkpoint saved.
+        with terminate_as_interrupt():
+            return int(args.func(args))
     except KeyboardInterrupt:
         sys.stderr.write("tactile-zoo: interrupted\n")
         return EXIT_INTERRUPTED
