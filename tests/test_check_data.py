@@ -7,10 +7,13 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+import yaml
 
 from tactile_zoo.cli import main
 from tactile_zoo.data import Episode, episode_path, write_episode
 from tactile_zoo.data.check import check_folder
+
+from .data.damage import damage_object_header, delete, replace_dataset, set_root_attr, truncate
 
 T = 30
 BLANK = 10
@@ -107,3 +110,104 @@ def test_an_empty_or_missing_folder(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert "no episode files" in capsys.readouterr().out
     assert main(["check-data", str(tmp_path / "nope")]) == 2
     assert "episode folder not found" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- damaged folders
+
+#: What each of the six bad files of the mixed folder carries, and what its report line says.
+DAMAGES = {
+    3: (lambda p: damage_object_header(p, "observations/tactile/left"), "bad object header"),
+    4: (lambda p: damage_object_header(p, "observations"), "bad object header"),
+    5: (lambda p: truncate(p, 0.5), "truncated"),
+    6: (lambda p: set_root_attr(p, "fps", "thirty"), "'fps' must be a positive number"),
+    7: (lambda p: delete(p, "action"), "missing 'action'"),
+    8: (
+        lambda p: replace_dataset(
+            p, "observations/images/wrist", np.random.default_rng(0).random((T, 8, 10, 3))
+        ),
+        "expected uint8 frames",
+    ),
+}
+
+
+def _mixed_folder(root: Path) -> Path:
+    """Episodes 0-2 good, 3-8 each damaged in its own way (DAMAGES)."""
+    _folder(root, *[_episode() for _ in range(9)])
+    for index, (damage, _) in DAMAGES.items():
+        damage(episode_path(root, index))
+    return root
+
+
+def test_check_data_reports_every_file_of_a_damaged_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = _mixed_folder(tmp_path)
+    assert main(["check-data", str(root), "--background-frames", str(BLANK)]) == 1
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.out + captured.err and captured.err == ""
+    lines = captured.out.splitlines()
+    assert len(lines) == 10, captured.out  # nine verdicts and the summary
+    for index in range(9):
+        line = lines[index]
+        assert episode_path(root, index).name in line
+        if index in DAMAGES:
+            assert line.startswith("FAIL") and DAMAGES[index][1] in line, line
+        else:
+            assert line.startswith("ok  "), line
+    assert "9 episode(s)" in lines[-1] and "3 ok, 6 with problems" in lines[-1]
+    # The damaged header names the dataset it belongs to.
+    assert "[/observations/tactile/left]" in lines[3]
+
+
+def test_an_unforeseen_failure_of_one_file_is_reported_and_the_check_goes_on(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from tactile_zoo.data import check
+
+    root = _folder(tmp_path, _episode(), _episode(), _episode())
+    real = check.read_episode_info
+
+    def fails_on_the_second(path: str | Path) -> object:
+        if Path(path).name == "episode_000001.hdf5":
+            raise TypeError("a reader bug")
+        return real(path)
+
+    monkeypatch.setattr(check, "read_episode_info", fails_on_the_second)
+    report = check.check_folder(root, num_background_frames=BLANK)
+    assert [e.ok for e in report.episodes] == [True, False, True]
+    assert report.episodes[1].problems == ["cannot be checked (TypeError: a reader bug)"]
+
+
+@pytest.mark.parametrize(
+    "damage, match",
+    [
+        (lambda p: damage_object_header(p, "observations/tactile/left"), "bad object header"),
+        (lambda p: set_root_attr(p, "fps", "thirty"), "'fps' must be a positive number"),
+        (
+            lambda p: replace_dataset(
+                p,
+                "observations/tactile/left",
+                np.random.default_rng(0).random((24, 64, 48, 3), dtype=np.float32),
+            ),
+            "expected uint8 frames",
+        ),
+    ],
+)
+def test_train_on_a_damaged_folder_names_the_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], damage: object, match: str
+) -> None:
+    from tests.training.conftest import tiny_pretrain_config, tiny_pretrain_episodes
+
+    data = tmp_path / "data"
+    for i, ep in enumerate(tiny_pretrain_episodes(3)):
+        write_episode(episode_path(data, i), ep)
+    damage(episode_path(data, 1))  # type: ignore[operator]
+    config = tmp_path / "sarl.yaml"
+    config.write_text(
+        yaml.safe_dump(tiny_pretrain_config("sarl", tmp_path / "out", data=str(data)))
+    )
+    assert main(["train", str(config)]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert f"{episode_path(data, 1)}" in err and match in err, err
+    assert not (tmp_path / "out" / "export").exists()

@@ -20,6 +20,7 @@ The functions return reports; the CLI prints them (the library prints nothing).
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,9 +35,12 @@ from .episode_reader import (
     episode_read_errors,
     open_episode,
     read_episode_info,
+    read_step_arrays,
     stream_keys,
 )
 from .hdf5 import list_episodes
+
+logger = logging.getLogger(__name__)
 
 # Frames decoded per read while checking a stream (chunks are one frame each).
 _FRAMES_PER_READ = 64
@@ -92,24 +96,19 @@ def _check_frames(path: Path, info: EpisodeInfo, report: EpisodeReport) -> np.nd
     """Decode every frame; read the per-step arrays; return the gripper flags."""
     with open_episode(path) as f:
         for key in stream_keys(info):
-            ds = f[key]
-            if ds.dtype != np.uint8:
-                report.problems.append(f"/{key}: expected uint8 frames, got {ds.dtype}")
             try:
                 with episode_read_errors(path, key):
+                    ds = f[key]
                     for start in range(0, info.num_frames, _FRAMES_PER_READ):
                         ds[start : start + _FRAMES_PER_READ]
             except EpisodeFileError as err:
                 report.problems.append(f"/{key}: {err.reason}")
-        arrays = {}
-        for key in (H5_QPOS_KEY, H5_ACTION_KEY, H5_GRIPPER_KEY):
-            with episode_read_errors(path, key):
-                arrays[key] = f[key][()]
-    for key in (H5_QPOS_KEY, H5_ACTION_KEY):
-        bad = int((~np.isfinite(np.asarray(arrays[key], dtype=np.float64))).sum())
+        qpos, action, gripper = read_step_arrays(f, path)
+    for key, values in ((H5_QPOS_KEY, qpos), (H5_ACTION_KEY, action)):
+        bad = int((~np.isfinite(values)).sum())
         if bad:
             report.problems.append(f"/{key}: {bad} NaN/inf values")
-    return np.asarray(arrays[H5_GRIPPER_KEY], dtype=bool)
+    return gripper
 
 
 def _check_gripper(gripper: np.ndarray, num_background_frames: int, report: EpisodeReport) -> str:
@@ -154,10 +153,15 @@ def check_episode(
         if read_frames:
             gripper = _check_frames(report.path, info, report)
         else:
-            with open_episode(path) as f, episode_read_errors(path, H5_GRIPPER_KEY):
-                gripper = np.asarray(f[H5_GRIPPER_KEY][()], dtype=bool)
+            with open_episode(path) as f:
+                gripper = read_step_arrays(f, report.path)[2]
     except EpisodeFileError as err:
         report.problems.append(f"[/{err.dataset}] {err.reason}" if err.dataset else err.reason)
+        return report
+    except Exception as err:  # noqa: BLE001 - one unforeseen failure must not hide the others
+        logger.debug("checking %s failed", path, exc_info=True)
+        report.info = None
+        report.problems.append(f"cannot be checked ({type(err).__name__}: {err})")
         return report
     grip = _check_gripper(gripper, num_background_frames, report)
     report.summary = (

@@ -41,10 +41,7 @@ from ..constants import (
     EPISODE_INDEX_KEY,
     FRAME_INDEX_KEY,
     GRIPPER_CLOSED_KEY,
-    H5_ACTION_KEY,
-    H5_GRIPPER_KEY,
     H5_IMAGES_GROUP,
-    H5_QPOS_KEY,
     H5_TACTILE_GROUP,
     STATE_KEY,
     TACTILE_PREFIX,
@@ -52,7 +49,7 @@ from ..constants import (
 from ..validation import background_contact_message
 from .actions import check_action_mode, chunk_moments, resolve_delta_dims, to_delta
 from .episode import Episode
-from .episode_reader import episode_read_errors
+from .episode_reader import FRAME_DTYPE, episode_read_errors, open_episode, read_step_arrays
 from .hdf5 import EpisodeInfo, list_episodes, read_episode_info
 
 logger = logging.getLogger(__name__)
@@ -80,6 +77,15 @@ def _resolve(source: EpisodeSource | Sequence[EpisodeSource]) -> list[Path | Epi
 
 
 def _memory_info(index: int, ep: Episode) -> EpisodeInfo:
+    # Episode checks its frames when built; arrays swapped in afterwards are checked here, so a
+    # float frame is never divided by 255 a second time.
+    for kind, streams in (("images", ep.images), ("tactile", ep.tactile)):
+        for name, frames in streams.items():
+            if frames.dtype != FRAME_DTYPE:
+                raise TypeError(
+                    f"in-memory episode {index}: {kind}[{name!r}] frames must be uint8 "
+                    f"(values 0..255), got {frames.dtype}"
+                )
     return EpisodeInfo(
         path=Path(f"<in-memory episode {index}>"),
         num_frames=len(ep),
@@ -207,8 +213,8 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
             if isinstance(item, Episode):
                 arrays = (item.qpos, item.action, item.gripper_closed)
             else:
-                with h5py.File(item, "r") as f:
-                    arrays = tuple(f[k][()] for k in (H5_QPOS_KEY, H5_ACTION_KEY, H5_GRIPPER_KEY))
+                with open_episode(item) as f:
+                    arrays = read_step_arrays(f, item)
             self._qpos.append(np.asarray(arrays[0], dtype=np.float32))
             self._action.append(np.asarray(arrays[1], dtype=np.float32))
             self._gripper.append(np.asarray(arrays[2], dtype=bool))
