@@ -242,3 +242,18 @@ def test_in_memory_frames_swapped_for_floats_are_refused() -> None:
     episode.images["wrist"] = episode.images["wrist"] / 255.0
     with pytest.raises(TypeError, match=r"in-memory episode 0: images\['wrist'\].*uint8"):
         EpisodeDataset([episode])
+
+
+def test_a_pipeline_error_is_not_reported_as_a_damaged_file(
+    good: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Only h5py's errors mean a damaged file; a bug in the tactile pipeline keeps its own type.
+    ds = EpisodeDataset(good, tactile_transform=_raw_pipeline())
+
+    def broken(*args: object, **kwargs: object) -> None:
+        raise ValueError("pipeline bug")
+
+    monkeypatch.setattr(ds.pipeline, "process_at", broken)
+    with pytest.raises(ValueError, match="pipeline bug") as err:
+        ds[5]
+    assert not isinstance(err.value, EpisodeFileError)

@@ -3,8 +3,9 @@
 Every file is read in full, so what would fail or silently degrade a run hours in is found in
 one pass:
 
-- **structure**: the required datasets, their ranks, each stream's length against
-  ``/observations/qpos`` (:func:`~tactile_zoo.data.hdf5.read_episode_info`);
+- **structure**: the file opens, the required datasets exist with their ranks and dtypes
+  (uint8 frames), each stream's length matches ``/observations/qpos``, the root attributes
+  have their types (:func:`~tactile_zoo.data.hdf5.read_episode_info`);
 - **frames**: every chunk of every camera and tactile stream decodes (a corrupt chunk names its
   dataset);
 - **values**: state and actions are finite;
@@ -15,7 +16,10 @@ one pass:
 - **consistency**: cameras, sensors, frame shapes, state/action widths and fps agree with the
   folder's first episode.
 
-The functions return reports; the CLI prints them (the library prints nothing).
+Every file of the folder gets its verdict: a file that cannot be read (truncated, a damaged
+object header, any :class:`~tactile_zoo.data.hdf5.EpisodeFileError`, or an unforeseen error) is
+one report line with its reason, and the check goes on to the next file. The functions return
+reports; the CLI prints them (the library prints nothing).
 """
 
 from __future__ import annotations

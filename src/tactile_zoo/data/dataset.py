@@ -119,6 +119,12 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
     - ``action_is_pad``: ``(chunk_size,)`` bool;
     - ``episode_index``, ``frame_index``: ``()`` int64.
 
+    Every file's metadata, per-step arrays and stream dtypes are checked when the dataset is
+    built (:func:`~tactile_zoo.data.hdf5.read_episode_info`): a damaged file, or frames that are
+    not uint8 (``docs/data.md``, "Frame values"), raise
+    :class:`~tactile_zoo.data.hdf5.EpisodeFileError` naming the file and the dataset before
+    any item is served.
+
     Frames are read lazily: each process opens its own file handles on first use (safe with
     ``DataLoader(num_workers > 0)``), and an item reads only the frames it needs. State, action
     and gripper arrays (a few kB per episode) are loaded up front for :meth:`stats`.

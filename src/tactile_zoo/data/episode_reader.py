@@ -99,8 +99,8 @@ def stream_keys(info: EpisodeInfo) -> list[str]:
     ]
 
 
-# h5py's errors for a damaged file: OSError (a truncated file, a corrupt chunk), KeyError (a
-# damaged object header, "bad object header version number", which a torn metadata write
+# h5py's errors for a damaged file besides OSError (a truncated file, a corrupt chunk): KeyError
+# (a damaged object header, "bad object header version number", which a torn metadata write
 # leaves), ValueError and RuntimeError (a damaged datatype, dataspace or B-tree).
 _H5_ERRORS = (OSError, KeyError, ValueError, RuntimeError)
 
@@ -110,11 +110,22 @@ def _h5_text(err: BaseException) -> str:
     return str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
 
 
+def _raised_by_h5py(err: BaseException) -> bool:
+    """Whether ``err`` was raised inside h5py (its Python or Cython modules), so that a
+    ``ValueError`` of a tactile pipeline is never reported as a damaged file."""
+    tb = err.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    name = tb.tb_frame.f_code.co_filename.replace("\\", "/") if tb is not None else ""
+    return name.startswith("h5py/") or "/h5py/" in name
+
+
 @contextlib.contextmanager
 def episode_read_errors(path: str | Path, dataset: str | None = None) -> Iterator[None]:
-    """Turn h5py's errors inside the block (``OSError``, ``KeyError``, ``ValueError``,
-    ``RuntimeError``) into an :class:`EpisodeFileError` naming the file and ``dataset``: a
-    truncated file, a corrupt chunk or a damaged object header, met while reading.
+    """Turn h5py's errors inside the block (``OSError``, and ``KeyError``, ``ValueError``,
+    ``RuntimeError`` raised by h5py) into an :class:`EpisodeFileError` naming the file and
+    ``dataset``: a truncated file, a corrupt chunk or a damaged object header, met while
+    reading.
 
     An :class:`EpisodeFileError` raised inside passes unchanged (it already names its place).
     """
@@ -123,6 +134,8 @@ def episode_read_errors(path: str | Path, dataset: str | None = None) -> Iterato
     except EpisodeFileError:
         raise
     except _H5_ERRORS as err:
+        if not isinstance(err, OSError) and not _raised_by_h5py(err):
+            raise
         raise EpisodeFileError(
             path,
             f"cannot be read ({type(err).__name__}: {_h5_text(err)}); the file is truncated or "
