@@ -5,7 +5,8 @@ A truncated file (an interrupted copy or recording), a corrupt chunk, a damaged 
 (what a torn metadata write leaves), an attribute of the wrong type, frames that are not uint8
 or a file in another layout fails when its metadata is read, i.e. when a dataset is built on it,
 with one :class:`EpisodeFileError` that says which file and which dataset or attribute, instead
-of h5py's ``OSError``/``KeyError``/``ValueError`` from deep inside a training step. ``tactile-zoo check-data DIR`` (:mod:`tactile_zoo.data.check`) also decodes every frame.
+of h5py's ``OSError``/``KeyError``/``ValueError`` from deep inside a training step.
+``tactile-zoo check-data DIR`` (:mod:`tactile_zoo.data.check`) also decodes every frame.
 """
 
 from __future__ import annotations
