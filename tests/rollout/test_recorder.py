@@ -164,7 +164,7 @@ def test_a_bad_action_from_the_source_interrupts_without_applying_it(
 
     station = FakeStation(spec, clock=clock)
     rec = Recorder(station, tmp_path).record_episode(Broken(spec), 10)
-    assert not rec.complete and "finite (3,) action" in str(rec.interrupted_by)
+    assert not rec.complete and str(rec.interrupted_by).startswith("non-finite action at step 2")
     assert len(station.applied) == 2 and rec.num_written == 2 and station.holds == 1
 
 

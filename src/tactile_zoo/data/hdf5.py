@@ -34,10 +34,11 @@ metadata is read, i.e. when a dataset is built on it; ``tactile-zoo check-data D
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -261,6 +262,11 @@ def compress_episode(
 
 # --------------------------------------------------------------------------- step-by-step writer
 
+# h5py objects of a file whose close failed (a full disk): HDF5 then holds it half-closed, and
+# releasing its objects (or retrying the close) crashes the process (seen: SIGSEGV on a full
+# tmpfs). They are kept here, never released, for the life of the process.
+_UNCLOSABLE: list[object] = []
+
 
 class EpisodeWriter:
     """Append one control step at a time to a new episode file (the hardware recorder's writer).
@@ -429,12 +435,32 @@ class EpisodeWriter:
         if self._length == 0:
             self.abort()
             raise ValueError(f"EpisodeWriter for {self.path}: no steps appended, nothing written")
-        self._file.attrs["num_frames"] = self._length
-        self._file.close()
+        with self._closing_or_quarantine():
+            self._file.attrs["num_frames"] = self._length
+            self._file.close()
         self._file = None
         os.replace(self._partial, self.path)
         logger.debug("recorded episode of %d steps to %s", self._length, self.path)
         return self.path
+
+    @property
+    def closed(self) -> bool:
+        """Whether the file was closed (finished, kept, aborted, or given up on a write
+        error)."""
+        return self._file is None
+
+    @contextlib.contextmanager
+    def _closing_or_quarantine(self) -> Iterator[None]:
+        """On an ``OSError`` (a full disk) the file's h5py objects go to ``_UNCLOSABLE`` and
+        the writer counts as closed; the error propagates. The partial file stays on disk."""
+        try:
+            yield
+        except OSError:
+            _UNCLOSABLE.append((self._file, list(self._streams.values())))
+            self._streams = {}
+            self._file = None
+            self._kept = True  # never unlink what may be the only copy of the steps
+            raise
 
     @property
     def partial_path(self) -> Path:
@@ -456,15 +482,14 @@ class EpisodeWriter:
             self.abort()
             return None
         f = self._file
-        try:
+        with self._closing_or_quarantine():
             f.attrs["num_frames"] = self._length
             f.attrs[INTERRUPTED_ATTR] = True
             f.attrs[INTERRUPTED_BY_ATTR] = str(reason)
             f.flush()
-        finally:
             f.close()
-            self._file = None
-            self._kept = True
+        self._file = None
+        self._kept = True
         logger.warning(
             "kept interrupted episode %s (%d steps): %s", self._partial, self._length, reason
         )
@@ -475,7 +500,8 @@ class EpisodeWriter:
         if self._kept:
             return
         if self._file is not None:
-            self._file.close()
+            with self._closing_or_quarantine():
+                self._file.close()
             self._file = None
         if self._partial.exists():
             logger.warning(

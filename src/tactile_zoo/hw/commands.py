@@ -161,7 +161,14 @@ def load_config(
     data = apply_overrides(values, overrides)
     _resolve(data, config_file, ("output_dir", "policy", "log"))
     config = _build(cls, data, cls.__name__)
-    _build(FR3StationConfig, config.station, "station")  # refuse a bad station block early
+    # Every block checked here, before a policy loads or a device connects: the station's
+    # limits (max_joint_step against the FR3's velocity limits), the teleop gains.
+    _build(FR3StationConfig, config.station, "station")
+    if isinstance(config, RecordConfig) and config.source == "teleop":
+        from .teleop import TeleopConfig
+
+        _build(LeaderConfig, config.leader, "leader")
+        _build(TeleopConfig, config.teleop, "teleop")
     return config
 
 

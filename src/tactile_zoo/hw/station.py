@@ -18,9 +18,10 @@ from typing import Any
 import numpy as np
 
 from ..constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PREFIX
+from ..rollout.safety import check_max_step
 from ..rollout.station import Observation, StationSpec, timestamp_key
 from .device import DeviceError, FrameDevice
-from .franka import FR3_HOME, FR3_Q_MAX, FR3_Q_MIN, GRIPPER_MAX_WIDTH, Arm
+from .franka import FR3_DQ_MAX, FR3_HOME, FR3_Q_MAX, FR3_Q_MIN, GRIPPER_MAX_WIDTH, Arm
 
 logger = logging.getLogger(__name__)
 
@@ -49,7 +50,9 @@ class FR3StationConfig:
         led_intensity: DIGIT LED intensity 0..15.
         home: Joint configuration (rad) ``reset`` moves to.
         control_hz: Rate the station is stepped at.
-        max_joint_step: Largest joint target change per control step (rad).
+        max_joint_step: Largest joint target change per control step (rad), on every joint: at
+            most the FR3's slowest joint velocity limit (2.62 rad/s) / ``control_hz``
+            (0.0873 rad at 30 Hz); refused above it.
         frame_timeout_s: Longest wait for a device's first frame.
         fake_sensors: Stream grey frames from :mod:`tactile_zoo.hw.fakes` devices instead of
             the DIGITs and cameras (no serials needed).
@@ -89,6 +92,16 @@ class FR3StationConfig:
                 )
         if self.max_joint_step <= 0 or self.control_hz <= 0:
             raise ValueError("FR3StationConfig: max_joint_step and control_hz must be positive")
+        check_max_step(
+            self.max_joint_step, FR3_DQ_MAX, self.control_hz, "FR3StationConfig.max_joint_step"
+        )
+        out = [
+            f"joint{i + 1} = {q} (limits {lo} .. {hi})"
+            for i, (q, lo, hi) in enumerate(zip(self.home, FR3_Q_MIN, FR3_Q_MAX, strict=True))
+            if not lo <= q <= hi
+        ]
+        if out:
+            raise ValueError(f"FR3StationConfig.home: outside the FR3 joint limits: {out}")
 
 
 def fr3_spec(
@@ -101,7 +114,13 @@ def fr3_spec(
 ) -> StationSpec:
     """The :class:`StationSpec` of an FR3 station with these streams (joint limits of the FR3,
     gripper command in [0, 1]); ``sensor_serials`` (tactile name -> serial) go into
-    ``extras["sensor_serials"]``, which the recorder stores in each episode."""
+    ``extras["sensor_serials"]``, which the recorder stores in each episode.
+
+    Raises:
+        ValueError: ``max_joint_step`` above what the FR3's joint velocity limits allow at
+            ``control_hz``.
+    """
+    check_max_step(max_joint_step, FR3_DQ_MAX, control_hz, "max_joint_step")
     return StationSpec(
         cameras=dict(cameras),
         tactile=dict(tactile),

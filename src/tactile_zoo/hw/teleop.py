@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from ..rollout.safety import CommandGuard, UnsafeCommand
 from .device import DeviceError
 from .franka import FR3_DQ_MAX, FR3_Q_MAX, FR3_Q_MIN, FR3_TAU_MAX, Arm
 
@@ -170,12 +171,28 @@ class BilateralTeleop:
 
     As an action source of a :class:`~tactile_zoo.rollout.Recorder`, :meth:`action` returns the
     current follower target and gripper command, ``(8,)`` in the FR3 station's action layout.
+
+    Every follower target passes :attr:`guard`
+    (:class:`~tactile_zoo.rollout.safety.CommandGuard`): inside the FR3 joint limits and within
+    the law's tracking-error bound (``follower_torque_limit / kp`` per joint) of the measured
+    follower position. A non-finite or out-of-range reading of either arm holds both arms and
+    raises :class:`~tactile_zoo.hw.device.DeviceError` naming it; nothing is sent.
     """
 
     def __init__(self, leader: Arm, follower: Arm, config: TeleopConfig | None = None) -> None:
         self.leader = leader
         self.follower = follower
         self.config = config or TeleopConfig()
+        joints = tuple(f"joint{i}" for i in range(1, 8))
+        #: The safety invariants of every follower target (class docstring).
+        self.guard = CommandGuard(
+            names=joints,
+            low=np.asarray(FR3_Q_MIN),
+            high=np.asarray(FR3_Q_MAX),
+            max_step=np.asarray(self.config.follower_torque_limit) / np.asarray(self.config.kp),
+            state_index={j: j for j in range(7)},
+            state_dim=7,
+        )
         self.stats = TeleopStats()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -186,13 +203,23 @@ class BilateralTeleop:
         """Read both arms, evaluate the law, send the follower target and the leader torque."""
         q_lead = self.leader.joint_positions()
         q_fol = self.follower.joint_positions()
-        command = bilateral_law(
-            q_lead,
-            q_fol,
-            self.follower.joint_velocities(),
-            self.follower.external_torques(),
-            self.config,
-        )
+        try:
+            for arm, q in ((self.leader, q_lead), (self.follower, q_fol)):
+                problem = self.guard.state_problem(q)
+                if problem is not None:
+                    raise UnsafeCommand("unsafe measured state", f"{arm.name}: {problem}")
+            command = bilateral_law(
+                q_lead,
+                q_fol,
+                self.follower.joint_velocities(),
+                self.follower.external_torques(),
+                self.config,
+            )
+            target = self.guard.command(command.follower_target, q_fol)
+        except (UnsafeCommand, ValueError) as err:
+            self._hold_both()
+            raise DeviceError(f"teleoperation held: {err}") from err
+        command = BilateralCommand(target, command.follower_torque, command.leader_torque)
         self.follower.track(command.follower_target)
         if self.config.force_feedback:
             self.leader.command_torque(command.leader_torque)
@@ -228,11 +255,14 @@ class BilateralTeleop:
         except BaseException as err:  # kept for the caller; the arms are held
             logger.error("teleoperation stopped: %s", err)
             self._error = err
-            for arm in (self.follower, self.leader):
-                try:
-                    arm.hold()
-                except Exception as hold_err:  # the arm that failed may not answer
-                    logger.error("%s: hold failed: %s", arm.name, hold_err)
+            self._hold_both()
+
+    def _hold_both(self) -> None:
+        for arm in (self.follower, self.leader):
+            try:
+                arm.hold()
+            except Exception as hold_err:  # the arm that failed may not answer
+                logger.error("%s: hold failed: %s", arm.name, hold_err)
 
     def _raise_error(self) -> None:
         if self._error is not None:

@@ -22,8 +22,10 @@ and errors of the recorder itself are re-raised after the partial file is kept.
 
 from __future__ import annotations
 
+import errno
 import logging
 import re
+import shutil
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -42,8 +44,10 @@ from ..constants import (
     TACTILE_PREFIX,
 )
 from ..data.hdf5 import Compression, EpisodeWriter, episode_path
+from ..signals import terminate_as_interrupt
 from ..validation import check_positive_int
 from .clock import Clock, MonotonicClock, RateLimiter, positive_float
+from .safety import CommandGuard, InvalidActionError, UnsafeCommand
 from .station import Observation, Station, check_observation, station_spec
 from .sync import stream_ages, synchronize
 
@@ -87,6 +91,9 @@ class EpisodeRecord:
         skipped_ticks: Control ticks skipped because a step overran its period (the station,
             the source or the writer was slower than ``fps``): the episode's steps are then
             further apart than ``1 / fps``. Logged as a warning.
+        clamped_steps: Steps (0-based) at which the source's action broke a safety invariant
+            (limits, ``max_step``) and was clamped; the clamped command is what the station
+            received and what the file stores. Logged as a warning.
     """
 
     path: Path | None
@@ -98,6 +105,7 @@ class EpisodeRecord:
     interrupted_by: str | None = None
     num_written: int = 0
     skipped_ticks: int = 0
+    clamped_steps: list[int] = field(default_factory=list)
 
     def max_age(self) -> dict[str, float]:
         """Stream -> its largest age in s over the episode (``nan`` for an empty episode)."""
@@ -124,6 +132,64 @@ def _is_done(source: object) -> bool:
     return bool(done() if callable(done) else done)
 
 
+#: The recorder stops an episode (kept as partial) when its disk has less free space than
+#: this many steps' bytes, and never less than _MIN_RESERVE_BYTES (Recorder min_free_bytes):
+#: HDF5 must still be able to write its cached chunks and metadata when it closes the file.
+_RESERVE_STEPS = 8
+_MIN_RESERVE_BYTES = 1 << 20
+
+
+class RecordingWriteError(OSError):
+    """Writing an episode failed or would fill the disk; the station was held.
+
+    Raised by :meth:`Recorder.record_episode` (and :meth:`Recorder.record_episodes`) on a
+    full disk (the free space fell below the recorder's reserve, ``errno`` ``ENOSPC``) or any
+    write error of the episode file (its ``OSError`` is the ``__cause__``). Finished episodes
+    are untouched; the unfinished one is kept as ``.hdf5.partial`` and flagged
+    ``interrupted`` when the disk still allows it (a ``.partial`` file is never listed as an
+    episode either way).
+
+    Attributes:
+        path: The unfinished episode's file.
+        free_bytes: Free space on its disk when the error was raised (``None``: unknown).
+        record: The :class:`EpisodeRecord` of the unfinished episode.
+        records: From :meth:`Recorder.record_episodes`: every episode of the call, the
+            unfinished one last.
+    """
+
+    def __init__(self, path: Path, free_bytes: int | None, detail: str) -> None:
+        free = "unknown" if free_bytes is None else f"{free_bytes} bytes"
+        super().__init__(f"{path}: {detail} (free space on its disk: {free})")
+        self.errno = errno.ENOSPC if "free" in detail or "No space" in detail else None
+        self.path = path
+        self.free_bytes = free_bytes
+        self.record: EpisodeRecord | None = None
+        self.records: list[EpisodeRecord] = []
+
+
+def _free_bytes(path: Path) -> int | None:
+    try:
+        return shutil.disk_usage(path).free
+    except OSError:
+        return None
+
+
+def _write(what: str, fn: Any, path: Path, *args: Any) -> Any:
+    """``fn(*args)``, an ``OSError`` of the writer turned into :class:`RecordingWriteError`."""
+    try:
+        return fn(*args)
+    except RecordingWriteError:
+        raise
+    except OSError as err:
+        raise RecordingWriteError(path, _free_bytes(path.parent), f"{what}: {err}") from err
+
+
+def _step_bytes(spec: Any) -> int:
+    """Bytes one step adds to an episode file (frames raw, vectors as float32)."""
+    frames = sum(int(np.prod(s)) for s in (*spec.cameras.values(), *spec.tactile.values()))
+    return frames + 4 * (spec.state_dim + spec.action_dim) + 1
+
+
 class Recorder:
     """Record episodes from ``station`` into the folder ``root`` (see the module docstring).
 
@@ -147,6 +213,17 @@ class Recorder:
             ``tactile-zoo compress-episodes DIR``.
         clock: Time source; default the station's ``clock`` attribute if it has one (fakes and
             simulators), else the host's monotonic clock (the clock of the stream timestamps).
+        min_free_bytes: Free space the episode folder's disk must keep: below it the episode
+            stops (kept as partial, the station held) with a :class:`RecordingWriteError`
+            before HDF5 meets a full disk (a failed HDF5 close leaves the library in a state
+            that crashes the process). Default: 8 steps' bytes, at least 1 MiB.
+
+    Every command passes :class:`~tactile_zoo.rollout.safety.CommandGuard`: an action of the
+    wrong shape or dtype or a non-finite one interrupts the episode (nothing applied), as a
+    non-finite or out-of-range measured state does (the station is held); a finite action
+    beyond the limits or more than ``max_step`` from the measured state or the previous
+    command is clamped, and the clamped command is both applied and stored
+    (:attr:`EpisodeRecord.clamped_steps`): the file holds what the station received.
     """
 
     def __init__(
@@ -161,6 +238,7 @@ class Recorder:
         sensor_serials: Mapping[str, str] | None = None,
         compression: Compression = None,
         clock: Clock | None = None,
+        min_free_bytes: int | None = None,
     ) -> None:
         spec = station_spec(station)
         if compression not in ("gzip", "lzf", None):
@@ -178,6 +256,13 @@ class Recorder:
         self.sensor_serials = {str(k): str(v) for k, v in (serials or {}).items()}
         self.compression = compression
         self.clock: Clock = clock or getattr(station, "clock", None) or MonotonicClock()
+        self.min_free_bytes = (
+            None
+            if min_free_bytes is None
+            else check_positive_int(min_free_bytes, "Recorder: min_free_bytes")
+        )
+        #: The safety invariants every command passes.
+        self.guard = CommandGuard.from_spec(spec)
 
     def next_index(self) -> int:
         """One past the highest episode index in :attr:`root`, partial files included."""
@@ -192,6 +277,23 @@ class Recorder:
         except Exception:
             logger.exception("station.hold() failed after an interrupted recording")
 
+    def _check_space(self, path: Path, step_bytes: int) -> None:
+        """Raise :class:`RecordingWriteError` when the disk of :attr:`root` has less free space
+        than the reserve: HDF5 must never meet a full disk (see :class:`RecordingWriteError`)."""
+        reserve = (
+            self.min_free_bytes
+            if self.min_free_bytes is not None
+            else max(_MIN_RESERVE_BYTES, _RESERVE_STEPS * step_bytes)
+        )
+        free = _free_bytes(self.root)
+        if free is not None and free < reserve:
+            raise RecordingWriteError(
+                path,
+                free,
+                f"{free} bytes free, below the recorder's reserve of {reserve} bytes "
+                "(Recorder min_free_bytes)",
+            )
+
     def record_episode(
         self, source: ActionSource, num_steps: int, *, index: int | None = None
     ) -> EpisodeRecord:
@@ -204,13 +306,24 @@ class Recorder:
 
         Returns:
             An :class:`EpisodeRecord`; ``complete`` is false when a device error (an exception
-            from the station or the source) interrupted it.
+            from the station or the source) or an unsafe measured state or action interrupted
+            it.
 
         Raises:
             FileExistsError: the episode file (or its partial file) exists.
-            KeyboardInterrupt: re-raised after keeping the partial file and holding.
+            RecordingWriteError: the disk is (nearly) full or a write failed; the station is
+                held, finished episodes are untouched, this one is kept as partial if the disk
+                allows.
+            KeyboardInterrupt: re-raised after keeping the partial file and holding (SIGTERM
+                and SIGHUP raise it too, :func:`~tactile_zoo.signals.terminate_as_interrupt`).
         """
         check_positive_int(num_steps, "record_episode: num_steps")
+        with terminate_as_interrupt():
+            return self._record_episode(source, num_steps, index)
+
+    def _record_episode(
+        self, source: ActionSource, num_steps: int, index: int | None
+    ) -> EpisodeRecord:
         index = self.next_index() if index is None else index
         path = episode_path(self.root, index)
         partial = path.with_name(path.name + PARTIAL_SUFFIX)
@@ -218,6 +331,8 @@ class Recorder:
             if p.exists():
                 raise FileExistsError(f"{p} exists; record under another index or move it away")
         spec = self.spec
+        self.root.mkdir(parents=True, exist_ok=True)
+        self._check_space(partial, _step_bytes(spec))
         writer = EpisodeWriter(
             path,
             fps=self.fps,
@@ -245,12 +360,15 @@ class Recorder:
                     rate.hz,
                 )
             if reason is None and len(writer) > 0:
-                record.path, record.complete = writer.close(), True
+                record.path = _write("closing", writer.close, partial)
+                record.complete = True
             elif reason is None:
                 writer.abort()
                 record.interrupted_by = f"no step written (all {record.num_steps} were stale)"
             else:
-                record.path = writer.keep_partial(reason)
+                record.path = _write(
+                    "keeping the partial file", writer.keep_partial, partial, reason
+                )
             if record.flagged_steps:
                 logger.warning(
                     "%s: %d of %d steps had a stream older than %.3f s (%d dropped)",
@@ -260,49 +378,89 @@ class Recorder:
                     self.max_age_s,
                     len(record.dropped_steps),
                 )
+            if record.clamped_steps:
+                logger.warning(
+                    "%s: the source's action was clamped to the station's limits / max_step at "
+                    "%d of %d steps (the clamped commands are stored)",
+                    path.name,
+                    len(record.clamped_steps),
+                    record.num_steps,
+                )
             return record
 
+        previous: np.ndarray | None = None
+        step_bytes = _step_bytes(spec)
         try:
-            first = _device("station.reset()", self.station.reset)
-            _device("source.reset()", source.reset, first)
-            for step in range(num_steps):
-                rate.wait()
-                raw = _device("station.observe()", self.station.observe)
-                now = self.clock.now_ns()
-                obs = synchronize(raw, spec, now)
-                check_observation(obs, spec)
-                step_ages = stream_ages(obs, spec, now)
-                action = np.asarray(_device("source()", source, obs), dtype=np.float64)
-                if action.shape != (spec.action_dim,) or not np.isfinite(action).all():
-                    raise _DeviceFailure(
-                        "source()",
-                        ValueError(
-                            f"expected a finite ({spec.action_dim},) action, got "
-                            f"shape {action.shape}: {action}"
-                        ),
-                    )
-                _device("station.apply()", self.station.apply, action)
-                record.num_steps += 1
-                for s, age in step_ages.items():
-                    ages[s].append(age)
-                stale = max(step_ages.values()) > self.max_age_s
-                if stale:
-                    record.flagged_steps.append(step)
-                if stale and self.drop_stale:
-                    record.dropped_steps.append(step)
-                else:
-                    self._append(writer, obs, action)
-                if _is_done(source):
-                    break
-        except _DeviceFailure as failure:
-            logger.error("recording of %s interrupted: %s", path.name, failure)
+            try:
+                first = _device("station.reset()", self.station.reset)
+                _device("source.reset()", source.reset, first)
+                for step in range(num_steps):
+                    rate.wait()
+                    raw = _device("station.observe()", self.station.observe)
+                    now = self.clock.now_ns()
+                    obs = synchronize(raw, spec, now)
+                    check_observation(obs, spec)
+                    step_ages = stream_ages(obs, spec, now)
+                    state = obs[STATE_KEY]
+                    problem = self.guard.state_problem(state)
+                    if problem is not None:
+                        raise UnsafeCommand("unsafe measured state", problem)
+                    try:
+                        wanted = self.guard.action(_device("source()", source, obs), "source()")
+                    except InvalidActionError as err:
+                        raise _DeviceFailure("source()", err) from err
+                    action = self.guard.command(wanted, state, previous)
+                    _device("station.apply()", self.station.apply, action)
+                    previous = action
+                    if not np.array_equal(action, wanted):
+                        record.clamped_steps.append(step)
+                    record.num_steps += 1
+                    for s, age in step_ages.items():
+                        ages[s].append(age)
+                    stale = max(step_ages.values()) > self.max_age_s
+                    if stale:
+                        record.flagged_steps.append(step)
+                    if stale and self.drop_stale:
+                        record.dropped_steps.append(step)
+                    else:
+                        self._check_space(partial, step_bytes)
+                        _write("appending a step", self._append, partial, writer, obs, action)
+                    if _is_done(source):
+                        break
+            except UnsafeCommand as unsafe:
+                reason = unsafe.at_step(record.num_steps)
+                logger.error("recording of %s interrupted, holding: %s", path.name, reason)
+                self._safe_hold()
+                return finish(reason)
+            except _DeviceFailure as failure:
+                logger.error("recording of %s interrupted: %s", path.name, failure)
+                self._safe_hold()
+                return finish(str(failure))
+            return finish(None)
+        except RecordingWriteError as err:
+            # Hold first: the station must not keep tracking the last target while the
+            # writer's failure is sorted out.
             self._safe_hold()
-            return finish(str(failure))
+            logger.error("recording of %s stopped: %s", path.name, err)
+            record.num_written = len(writer)
+            record.interrupted_by = str(err)
+            if not writer.closed:
+                try:
+                    record.path = writer.keep_partial(f"{type(err).__name__}: {err}")
+                except Exception:
+                    logger.exception("could not flag %s as interrupted", partial)
+            if record.path is None and partial.exists():
+                record.path = partial
+            err.record = record
+            raise
         except BaseException as err:
             self._safe_hold()
-            finish(f"{type(err).__name__}: {err}".rstrip(": "))
+            if not writer.closed:
+                try:
+                    finish(f"{type(err).__name__}: {err}".rstrip(": "))
+                except RecordingWriteError:
+                    logger.exception("could not keep the interrupted episode %s", partial)
             raise
-        return finish(None)
 
     def _append(self, writer: EpisodeWriter, obs: Observation, action: np.ndarray) -> None:
         spec = self.spec
@@ -322,12 +480,28 @@ class Recorder:
         check_positive_int(num_episodes, "record_episodes: num_episodes")
         records: list[EpisodeRecord] = []
         bar = tqdm(range(num_episodes), desc="episodes", unit="ep", disable=not sys.stderr.isatty())
-        for _ in bar:
-            rec = self.record_episode(source, num_steps)
-            records.append(rec)
-            bar.set_postfix(flagged=len(rec.flagged_steps), dropped=len(rec.dropped_steps))
-            if not rec.complete:
-                logger.error("stopping after an interrupted episode: %s", rec.interrupted_by)
-                break
-        bar.close()
+        in_episode = False  # record_episode holds the station itself
+        # Between episodes too: a SIGTERM there must still hold the station.
+        with terminate_as_interrupt():
+            try:
+                for _ in bar:
+                    in_episode = True
+                    rec = self.record_episode(source, num_steps)
+                    in_episode = False
+                    records.append(rec)
+                    bar.set_postfix(flagged=len(rec.flagged_steps), dropped=len(rec.dropped_steps))
+                    if not rec.complete:
+                        logger.error(
+                            "stopping after an interrupted episode: %s", rec.interrupted_by
+                        )
+                        break
+            except RecordingWriteError as err:
+                err.records = [*records, *([err.record] if err.record is not None else [])]
+                raise
+            except BaseException:
+                if not in_episode:
+                    self._safe_hold()
+                raise
+            finally:
+                bar.close()
         return records

@@ -10,17 +10,20 @@ tactile frames through the encoder's ``for_encoder(...).stream()`` pipeline). On
         obs = station.observe()
         target = policy.select_action(obs)      # raw in; absolute targets out, also in
                                                 # action_mode "delta" (the policy adds the state)
-        target = clamp(target)                  # joint limits, then max_step from the last
-                                                # command (first step: from the observed state)
+        target = guard.command(target, obs.state, previous)   # rollout.safety.CommandGuard
         station.apply(target)
 
-The station receives only finite targets inside ``[spec.action_low, spec.action_high]`` and
-within ``spec.max_step`` of the previous command (limits win where the two disagree, e.g. a
-state observed beyond a limit). The runner calls ``station.hold()`` and ends the rollout on a
-NaN/inf action, on ``max_deadline_misses`` consecutive deadline misses (a step's latency from
-its tick to the return of ``apply`` above ``deadline_s``) and on a device error (any exception
-from the station: logged, returned in :attr:`RolloutLog.held_reason`). ``KeyboardInterrupt``
-and errors of the policy itself hold the station, then propagate.
+The station receives only what :class:`~tactile_zoo.rollout.safety.CommandGuard` allows:
+finite targets inside ``[spec.action_low, spec.action_high]``, within ``spec.max_step`` of this
+step's measured state (on the joints) and of the previous command. The runner calls
+``station.hold()`` and ends the rollout (the reason in :attr:`RolloutLog.held_reason`, logged)
+on a NaN/inf action, on a measured state that is non-finite, outside the limits or jumped
+(never used as a reference), on ``max_deadline_misses`` consecutive deadline misses (a step's
+latency from its tick to the return of ``apply`` above ``deadline_s``) and on a device error
+(any exception from the station). An action of another shape than ``(A,)``/``(1, A)`` or of a
+non-real dtype is refused (:class:`~tactile_zoo.rollout.safety.InvalidActionError`, after the
+hold). ``KeyboardInterrupt`` (SIGTERM and SIGHUP too, :mod:`tactile_zoo.signals`) and errors of
+the policy itself hold the station, then propagate.
 """
 
 from __future__ import annotations
@@ -32,8 +35,10 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..constants import STATE_KEY
+from ..signals import terminate_as_interrupt
 from ..validation import check_positive_int
 from .clock import NS_PER_S, Clock, MonotonicClock, RateLimiter, positive_float
+from .safety import CommandGuard, UnsafeCommand
 from .station import Observation, Station, StationSpec, check_observation, station_spec
 from .sync import stream_ages, synchronize
 
@@ -65,7 +70,8 @@ class StepLog:
             hold on a step that held).
         ages: Stream -> age in s of its reading when ``observe()`` returned.
         action: The ``(action_dim,)`` target applied, ``None`` when nothing was applied.
-        raw_action: What the policy returned, before clamping.
+        raw_action: What the policy returned, before clamping (``None`` when the policy was
+            not asked: the measured state was unsafe).
         clamped: Whether clamping changed the policy's target.
         held: Whether the station was held at this step (the rollout ended here).
         deadline_miss: Whether ``latency_s`` exceeded the deadline.
@@ -151,18 +157,6 @@ def _device(where: str, fn: Any, *args: Any) -> Any:
         raise _DeviceFailure(where, err) from err
 
 
-def _as_action(x: Any, action_dim: int) -> np.ndarray:
-    if hasattr(x, "detach"):
-        x = x.detach().cpu().double().numpy()
-    a = np.asarray(x, dtype=np.float64).reshape(-1)
-    if a.shape != (action_dim,):
-        raise ValueError(
-            f"policy.select_action: expected one ({action_dim},) or (1, {action_dim}) action, "
-            f"got shape {np.shape(x)}"
-        )
-    return a
-
-
 class PolicyRunner:
     """Run ``policy`` on ``station`` (see the module docstring).
 
@@ -215,15 +209,8 @@ class PolicyRunner:
             1.0 / spec.control_hz if deadline_s is None else deadline_s, "PolicyRunner: deadline_s"
         )
         self.clock: Clock = clock or getattr(station, "clock", None) or MonotonicClock()
-        self._low = np.asarray(spec.action_low, dtype=np.float64)
-        self._high = np.asarray(spec.action_high, dtype=np.float64)
-        self._max_step = np.asarray(spec.max_step, dtype=np.float64)
-        # Action entry -> state entry of the same name: the first step's reference.
-        self._state_index = {
-            j: spec.state_names.index(name)
-            for j, name in enumerate(spec.action_names)
-            if name in spec.state_names
-        }
+        #: The safety invariants every command passes (module docstring).
+        self.guard = CommandGuard.from_spec(spec)
 
     @staticmethod
     def _check_compatible(policy: Any, spec: StationSpec) -> None:
@@ -254,20 +241,9 @@ class PolicyRunner:
     def clamp(
         self, target: np.ndarray, previous: np.ndarray | None, state: np.ndarray
     ) -> np.ndarray:
-        """``target`` inside the limits and within ``max_step`` of ``previous`` (the last
-        command), or, with no previous command, of ``state`` on the entries whose action name
-        is a state name. ``target`` must be finite. Returns a new ``(action_dim,)`` array."""
-        if previous is not None:
-            ref_lo, ref_hi = previous - self._max_step, previous + self._max_step
-        else:
-            ref_lo = np.full_like(self._low, -np.inf)
-            ref_hi = np.full_like(self._high, np.inf)
-            for j, i in self._state_index.items():
-                ref_lo[j] = state[i] - self._max_step[j]
-                ref_hi[j] = state[i] + self._max_step[j]
-        out = np.clip(target, ref_lo, ref_hi)
-        # Last, so the limits hold even where the reference lies outside them.
-        return np.clip(out, self._low, self._high)
+        """The command :meth:`run` sends for ``target``: :meth:`CommandGuard.command` (raises
+        :class:`~tactile_zoo.rollout.safety.UnsafeCommand` when the station must hold)."""
+        return self.guard.command(target, state, previous)
 
     def _hold(self, reason: str) -> None:
         logger.warning("holding the station: %s", reason)
@@ -283,10 +259,16 @@ class PolicyRunner:
             The :class:`RolloutLog`; ``held_reason`` says why it stopped early, if it did.
 
         Raises:
-            KeyboardInterrupt: after holding the station; errors of the policy (not the
-                station) are re-raised after holding too.
+            KeyboardInterrupt: after holding the station (SIGTERM and SIGHUP raise it too,
+                :func:`~tactile_zoo.signals.terminate_as_interrupt`); errors of the policy
+                (not the station) are re-raised after holding too, a malformed action as
+                :class:`~tactile_zoo.rollout.safety.InvalidActionError`.
         """
         check_positive_int(num_steps, "PolicyRunner.run: num_steps")
+        with terminate_as_interrupt():
+            return self._run(num_steps)
+
+    def _run(self, num_steps: int) -> RolloutLog:
         spec, policy = self.spec, self.policy
         to_eval = getattr(policy, "eval", None)
         if callable(to_eval):
@@ -315,18 +297,27 @@ class PolicyRunner:
                 current = None
                 tick = rate.wait()
                 obs, ages = self._observe()
-                raw = _as_action(policy.select_action(obs), spec.action_dim)
-                entry = StepLog(step=step, latency_s=0.0, ages=ages, action=None, raw_action=raw)
+                state = obs[STATE_KEY]
+                entry = StepLog(step=step, latency_s=0.0, ages=ages, action=None, raw_action=None)
                 log.steps.append(entry)
                 current = entry
-                if not np.isfinite(raw).all():
+                # A state that cannot be a reference holds before the policy sees it.
+                problem = self.guard.state_problem(state)
+                raw = None
+                if problem is None:
+                    raw = entry.raw_action = self.guard.action(
+                        policy.select_action(obs), "policy.select_action"
+                    )
+                try:
+                    if raw is None:
+                        raise UnsafeCommand("unsafe measured state", str(problem))
+                    target = self.guard.command(raw, state, previous)
+                except UnsafeCommand as unsafe:
                     entry.held = True
-                    log.held_reason = f"non-finite action at step {step}: {raw}"
+                    log.held_reason = unsafe.at_step(step)
                     self._hold(log.held_reason)
                     entry.latency_s = (self.clock.now_ns() - tick) / NS_PER_S
                     break
-                state = np.asarray(obs[STATE_KEY], dtype=np.float64)
-                target = self.clamp(raw, previous, state)
                 entry.clamped = not np.array_equal(target, raw)
                 _device("station.apply()", self.station.apply, target)
                 entry.action = previous = target
