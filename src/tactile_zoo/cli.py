@@ -335,11 +335,15 @@ def _hw_error(err: Exception) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     from .hw import DeviceError
     from .hw.commands import record
+    from .rollout import RecordingWriteError
 
     try:
         records = record(_hw_config(args, "RecordConfig"))
     except (DeviceError, ImportError) as err:  # no device / no SDK: a message, no traceback
         return _hw_error(err)
+    except RecordingWriteError as err:  # a full disk: the station is held, finished files kept
+        sys.stderr.write(f"tactile-zoo: error: {err}\n")
+        return 1
     for r in records:
         state = "complete" if r.complete else f"INTERRUPTED ({r.interrupted_by}), kept as partial"
         _write(

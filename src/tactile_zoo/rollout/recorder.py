@@ -332,7 +332,11 @@ class Recorder:
                 raise FileExistsError(f"{p} exists; record under another index or move it away")
         spec = self.spec
         self.root.mkdir(parents=True, exist_ok=True)
-        self._check_space(partial, _step_bytes(spec))
+        try:
+            self._check_space(partial, _step_bytes(spec))
+        except RecordingWriteError:
+            self._safe_hold()  # the station still tracks the last episode's last command
+            raise
         writer = EpisodeWriter(
             path,
             fps=self.fps,
