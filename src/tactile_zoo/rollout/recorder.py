@@ -9,15 +9,20 @@ step::
     obs  = station.observe()                 # raw frames + host timestamps
     obs  = synchronize(obs, spec, now)       # buffered streams: frame nearest the step time
     ages = stream_ages(obs, spec, now)       # s, per stream
-    action = source(obs); station.apply(action)
-    write the step unless a stream is older than max_age_s and drop_stale is set
+    action = guard.command(source(obs), obs.state, previous)   # rollout.safety: clamped
+    station.apply(action)
+    write the step (the clamped action) unless a stream is older than max_age_s and
+    drop_stale is set
 
 A finished episode is a closed ``episode_XXXXXX.hdf5``. An episode cut short by a device error
 (any exception from the station or the source), Ctrl-C or any other failure is kept as
 ``episode_XXXXXX.hdf5.partial``, flagged ``interrupted`` with the reason
 (:meth:`EpisodeWriter.keep_partial`), which dataset readers refuse; the station is asked to
-hold. A device error ends the episode (the returned record says why); ``KeyboardInterrupt``
-and errors of the recorder itself are re-raised after the partial file is kept.
+hold. A device error or an unsafe measured state or action ends the episode (the returned
+record says why); ``KeyboardInterrupt`` (SIGTERM and SIGHUP too, :mod:`tactile_zoo.signals`)
+and errors of the recorder itself are re-raised after the partial file is kept. A full disk or a
+write error holds the station and raises :class:`RecordingWriteError` (finished episodes are
+untouched; a free-space reserve keeps HDF5 from meeting a full disk).
 """
 
 from __future__ import annotations
