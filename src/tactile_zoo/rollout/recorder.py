@@ -339,17 +339,21 @@ class Recorder:
         self.root.mkdir(parents=True, exist_ok=True)
         try:
             self._check_space(partial, _step_bytes(spec))
+            writer: EpisodeWriter = _write(
+                "creating the file",
+                lambda: EpisodeWriter(
+                    path,
+                    fps=self.fps,
+                    task=self.task,
+                    sensor_serials=self.sensor_serials,
+                    tactile_color_order=spec.tactile_color_order,  # type: ignore[arg-type]
+                    compression=self.compression,
+                ),
+                partial,
+            )
         except RecordingWriteError:
             self._safe_hold()  # the station still tracks the last episode's last command
             raise
-        writer = EpisodeWriter(
-            path,
-            fps=self.fps,
-            task=self.task,
-            sensor_serials=self.sensor_serials,
-            tactile_color_order=spec.tactile_color_order,  # type: ignore[arg-type]
-            compression=self.compression,
-        )
         rate = RateLimiter(self.fps, self.clock)
         ages: dict[str, list[float]] = {s: [] for s in spec.streams()}
         record = EpisodeRecord(path=None, complete=False, num_steps=0)

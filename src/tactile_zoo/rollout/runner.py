@@ -301,16 +301,14 @@ class PolicyRunner:
                 entry = StepLog(step=step, latency_s=0.0, ages=ages, action=None, raw_action=None)
                 log.steps.append(entry)
                 current = entry
-                # A state that cannot be a reference holds before the policy sees it.
-                problem = self.guard.state_problem(state)
-                raw = None
-                if problem is None:
+                try:
+                    # A state that cannot be a reference holds before the policy sees it.
+                    problem = self.guard.state_problem(state)
+                    if problem is not None:
+                        raise UnsafeCommand("unsafe measured state", problem)
                     raw = entry.raw_action = self.guard.action(
                         policy.select_action(obs), "policy.select_action"
                     )
-                try:
-                    if raw is None:
-                        raise UnsafeCommand("unsafe measured state", str(problem))
                     target = self.guard.command(raw, state, previous)
                 except UnsafeCommand as unsafe:
                     entry.held = True
