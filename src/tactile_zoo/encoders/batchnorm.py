@@ -13,19 +13,60 @@ forward and one in the backward. Two ways, one pairing rule (:func:`conv_bn_pair
   and the BatchNorm passes its input through. Parameters, buffers, state-dict keys and values
   are unchanged; gradients reach ``W`` through the product (exact up to float rounding).
   :func:`unfold_live_batchnorm` (or the :func:`live_folded_batchnorm` context manager) undoes it.
+
+**The live fold probes itself.** Before a pair is folded, :func:`live_fold_probe` runs the fold
+once on a small random convolution of the same geometry, dtype, device and weight memory format
+(one probe per distinct key, cached per process: 11 keys for a ResNet-18) and compares its
+output and its input, weight and bias gradients with the unfolded layer in fp64
+(:data:`LIVE_FOLD_TOLERANCE`). A pair whose probe fails keeps its unfolded BatchNorm (a WARNING
+names the shape and the errors), as :func:`~tactile_zoo.encoders.patchify.bf16_patch_conv_broken`
+does for the bf16 patch convolution. The probe checks one linear layer, so it measures the
+kernels alone, free of the network's kinks (below).
+
+**What issue 21's "2.4 % wrong gradient" was.** On an AMD EPYC (AVX2) the fold's ``conv1``
+gradient of a frozen-BN ResNet-18 differed from fp64 by 2.4 % of its largest entry. No kernel is
+wrong: the deviation is one max-pool window whose two largest inputs differ by 1.2e-7 in fp32
+(1 ulp at 0.53). The fold's rounding (a different, equally accurate one: output rms error vs
+fp64 1.47e-7 folded, 1.36e-7 unfolded) picks the other argmax, so that window's gradient
+(0.0059) lands on the neighbouring pixel. A ReLU input within rounding of 0 does the same. The
+unfolded fp32 model does it as often on other draws. Over 200 random ResNet stems (conv 7x7/2 ->
+BN -> ReLU -> max-pool 3/2 in plain torch; the same construction is
+``tests/encoders/test_batchnorm.py::test_stem_gradient_jumps_come_from_ties_not_the_fold``)
+the conv weight gradient against fp64 was, at worst: without ReLU / max-pool, 2.5e-6 folded,
+2.7e-6 unfolded, 3.6e-7 / 3.0e-7 with oneDNN off; with them, 1.5e-2 folded, 7.0e-3 folded with
+oneDNN off, 5.7e-3 unfolded with oneDNN off, each from a single flipped argmax or ReLU sign
+(1.1e-6 unfolded with oneDNN: no flip in those 200 draws, by chance). In a ResNet-18, every
+layer above 2e-6 coincided with exactly one flipped branch and every run without a flip stayed
+within 1.6e-6. A gradient test through ReLU / max-pool therefore has to hold the branches
+fixed (the tests replay the fp64 reference's ReLU masks and argmaxes).
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
-from collections.abc import Iterator
+import functools
+import logging
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 from torch import nn
 
+logger = logging.getLogger(__name__)
+
 _FROZEN_NAME = "FrozenBatchNorm2d"
+
+#: Largest accepted deviation of the live fold from the unfolded layer in fp64 on the probe, as
+#: a fraction of the reference's largest entry (output and each gradient), by the weights' dtype.
+#: fp32 rounding of the probe's sums stays near 1e-6; a wrong kernel gives errors of order 1.
+LIVE_FOLD_TOLERANCE: dict[torch.dtype, float] = {
+    torch.float64: 1e-9,
+    torch.float32: 1e-4,
+    torch.bfloat16: 3e-2,
+    torch.float16: 3e-2,
+}
 
 
 def frozen_bn_affine(bn: nn.Module) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -124,6 +165,20 @@ def fold_frozen_batchnorm(module: nn.Module) -> int:
 # --------------------------------------------------------------------------- training
 
 
+def live_fold_forward(conv: nn.Conv2d, bn: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """``bn(conv(x))`` computed as ``conv(x, W * s, b * s + t)``: what a live-folded convolution
+    runs (``bn`` is a frozen BatchNorm: its buffers are read, its forward is not called)."""
+    norm: Any = bn
+    scale, shift = _affine(norm.weight, norm.bias, norm.running_mean, norm.running_var, norm.eps)
+    weight = conv.weight * scale.view(-1, 1, 1, 1).to(conv.weight.dtype)
+    bias = shift if conv.bias is None else conv.bias * scale + shift
+    return conv._conv_forward(x, weight, bias.to(weight.dtype))
+
+
+#: A live-fold implementation ``(conv, bn, x) -> bn(conv(x))`` (:func:`live_fold_forward`).
+FoldForward = Callable[[nn.Conv2d, nn.Module, torch.Tensor], torch.Tensor]
+
+
 class LiveFoldedConv2d(nn.Conv2d):
     """A ``Conv2d`` that applies its following frozen BatchNorm itself (class swapped in place
     by :func:`live_fold_frozen_batchnorm`; never constructed directly)."""
@@ -133,11 +188,216 @@ class LiveFoldedConv2d(nn.Conv2d):
     _folded_bn: tuple[nn.Module]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        bn: Any = self._folded_bn[0]  # a FrozenBatchNorm2d: buffers only, no statistics update
-        scale, shift = _affine(bn.weight, bn.bias, bn.running_mean, bn.running_var, bn.eps)
-        weight = self.weight * scale.view(-1, 1, 1, 1).to(self.weight.dtype)
-        bias = shift if self.bias is None else self.bias * scale + shift
-        return self._conv_forward(x, weight, bias.to(weight.dtype))
+        return live_fold_forward(self, self._folded_bn[0], x)
+
+
+@dataclass(frozen=True)
+class FoldKey:
+    """What the live fold's kernels depend on besides the data: a convolution's geometry, its
+    weights' dtype, device and memory format (:func:`fold_key`)."""
+
+    in_channels: int
+    out_channels: int
+    kernel_size: tuple[int, ...]
+    stride: tuple[int, ...]
+    padding: tuple[int, ...] | str
+    dilation: tuple[int, ...]
+    groups: int
+    bias: bool
+    padding_mode: str
+    dtype: torch.dtype
+    device: str
+    channels_last: bool
+
+    def __str__(self) -> str:
+        fmt = "channels_last" if self.channels_last else "contiguous"
+        return (
+            f"conv {self.in_channels}->{self.out_channels} k{self.kernel_size} s{self.stride} "
+            f"p{self.padding} d{self.dilation} g{self.groups}{' +bias' if self.bias else ''} "
+            f"{str(self.dtype).removeprefix('torch.')} {self.device} {fmt}"
+        )
+
+
+def fold_key(conv: nn.Conv2d) -> FoldKey:
+    """The :class:`FoldKey` of ``conv``."""
+    padding = conv.padding if isinstance(conv.padding, str) else tuple(conv.padding)
+    return FoldKey(
+        in_channels=conv.in_channels,
+        out_channels=conv.out_channels,
+        kernel_size=tuple(conv.kernel_size),
+        stride=tuple(conv.stride),
+        padding=padding,
+        dilation=tuple(conv.dilation),
+        groups=conv.groups,
+        bias=conv.bias is not None,
+        padding_mode=conv.padding_mode,
+        dtype=conv.weight.dtype,
+        device=str(conv.weight.device),
+        channels_last=conv.weight.dim() == 4
+        and not conv.weight.is_contiguous()
+        and conv.weight.is_contiguous(memory_format=torch.channels_last),
+    )
+
+
+@dataclass(frozen=True)
+class FoldProbe:
+    """What :func:`probe_live_fold` measured for one :class:`FoldKey`.
+
+    ``errors`` / ``unfolded_errors``: largest ``|got - fp64|`` over the reference's largest
+    ``|entry|`` for ``output``, ``grad_input``, ``grad_weight`` (and ``grad_bias``), of the fold
+    and of the unfolded layer in the key's dtype; ``inf`` where the fold raised.
+    """
+
+    key: FoldKey
+    errors: dict[str, float]
+    unfolded_errors: dict[str, float]
+    tolerance: float
+    failure: str | None = field(default=None)
+
+    @property
+    def worst(self) -> float:
+        return max(self.errors.values())
+
+    @property
+    def ok(self) -> bool:
+        return self.failure is None and self.worst <= self.tolerance
+
+
+def _relative_error(got: torch.Tensor, ref: torch.Tensor) -> float:
+    diff = (got.double() - ref).abs().max()
+    if not bool(torch.isfinite(diff)):
+        return float("inf")
+    return float(diff / ref.abs().max().clamp_min(torch.finfo(torch.float64).tiny))
+
+
+def _probe_layers(key: FoldKey) -> tuple[nn.Conv2d, nn.BatchNorm2d, torch.Tensor, torch.Tensor]:
+    """An fp64 convolution of ``key``'s geometry, an eval-mode BatchNorm far from the identity,
+    an input and an upstream gradient, all drawn from a fixed seed on the CPU."""
+    gen = torch.Generator().manual_seed(0)
+    # Weights drawn below; torch's own init of 2.4M fp64 weights would cost more than the probe.
+    conv: nn.Conv2d = nn.utils.skip_init(  # type: ignore[no-untyped-call]
+        nn.Conv2d,
+        key.in_channels,
+        key.out_channels,
+        key.kernel_size,
+        key.stride,
+        key.padding,
+        key.dilation,
+        key.groups,
+        key.bias,
+        key.padding_mode,
+        dtype=torch.float64,
+    )
+    bn = nn.BatchNorm2d(key.out_channels, dtype=torch.float64).eval()
+    norm: Any = bn  # running statistics are Optional in the stubs; present in eval mode
+    with torch.no_grad():
+        for tensor in (conv.weight, *([conv.bias] if conv.bias is not None else [])):
+            tensor.copy_(torch.randn(tensor.shape, generator=gen, dtype=torch.float64) * 0.2)
+        channels = key.out_channels
+        norm.running_mean.copy_(torch.randn(channels, generator=gen, dtype=torch.float64) * 0.3)
+        norm.running_var.copy_(torch.rand(channels, generator=gen, dtype=torch.float64) + 0.5)
+        bn.weight.copy_(torch.rand(channels, generator=gen, dtype=torch.float64) + 0.5)
+        bn.bias.copy_(torch.randn(channels, generator=gen, dtype=torch.float64) * 0.2)
+    # Two images, a few output positions per axis, unequal sides (a transposition shows).
+    span = [conv.dilation[i] * (conv.kernel_size[i] - 1) + 1 for i in range(2)]
+    size = (span[0] + 3 * conv.stride[0], span[1] + 4 * conv.stride[1])
+    x = torch.randn(2, key.in_channels, *size, generator=gen, dtype=torch.float64)
+    with torch.no_grad():
+        out_shape = bn(conv(x)).shape
+    grad = torch.randn(out_shape, generator=gen, dtype=torch.float64)
+    return conv, bn, x, grad
+
+
+def _run_probe(
+    conv: nn.Conv2d,
+    bn: nn.Module,
+    x: torch.Tensor,
+    grad: torch.Tensor,
+    forward: Callable[[nn.Conv2d, nn.Module, torch.Tensor], torch.Tensor],
+) -> dict[str, torch.Tensor]:
+    conv.zero_grad(set_to_none=True)
+    x = x.detach().requires_grad_(True)
+    out = forward(conv, bn, x)
+    torch.autograd.backward(out, grad.to(out.dtype))
+    assert x.grad is not None and conv.weight.grad is not None
+    got = {"output": out.detach(), "grad_input": x.grad, "grad_weight": conv.weight.grad}
+    if conv.bias is not None and conv.bias.grad is not None:
+        got["grad_bias"] = conv.bias.grad
+    return got
+
+
+def _unfolded(conv: nn.Conv2d, bn: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    return bn(conv(x))
+
+
+def probe_live_fold(key: FoldKey, fold_forward: FoldForward = live_fold_forward) -> FoldProbe:
+    """Run ``fold_forward`` once on a small random layer of ``key`` and compare it with the
+    unfolded layer in fp64 (uncached; :func:`live_fold_probe` is the cached one).
+
+    The fold and the unfolded layer run in ``key``'s dtype, on its device, with channels-last
+    weights and input where ``key`` says so, gradients enabled and autocast off. Spatial size and
+    batch (2) are the probe's own: the kernels' choice can depend on them too, so this checks the
+    layer's geometry and dtype, not every activation size.
+    """
+    ref_conv, ref_bn, x64, grad64 = _probe_layers(key)
+    tolerance = LIVE_FOLD_TOLERANCE.get(key.dtype, LIVE_FOLD_TOLERANCE[torch.bfloat16])
+    weight_format = torch.channels_last if key.channels_last else torch.contiguous_format
+    errors: dict[str, float] = {}
+    unfolded_errors: dict[str, float] = {}
+    with torch.enable_grad(), torch.autocast(torch.device(key.device).type, enabled=False):
+        reference = _run_probe(ref_conv, ref_bn, x64, grad64, _unfolded)
+        conv = copy.deepcopy(ref_conv).to(key.device, key.dtype)
+        conv = conv.to(memory_format=weight_format)
+        bn = copy.deepcopy(ref_bn).to(key.device, key.dtype)
+        # Activations arrive in either layout (a 1x1 weight is both), so both are probed.
+        for fmt in (torch.contiguous_format, torch.channels_last):
+            x = x64.to(key.device, key.dtype).contiguous(memory_format=fmt)
+            grad = grad64.to(key.device, key.dtype).contiguous(memory_format=fmt)
+            unfolded = _run_probe(conv, bn, x, grad, _unfolded)
+            try:
+                folded = _run_probe(conv, bn, x, grad, fold_forward)
+            except (RuntimeError, ValueError, TypeError) as err:  # no such fold on the backend
+                infinite = dict.fromkeys(reference, float("inf"))
+                return FoldProbe(key, infinite, unfolded_errors, tolerance, failure=repr(err))
+            for name, ref in reference.items():
+                unfolded_errors[name] = max(
+                    unfolded_errors.get(name, 0.0), _relative_error(unfolded[name], ref)
+                )
+                if name not in folded:
+                    return FoldProbe(
+                        key, errors, unfolded_errors, tolerance, failure=f"no {name} from the fold"
+                    )
+                errors[name] = max(errors.get(name, 0.0), _relative_error(folded[name], ref))
+    return FoldProbe(key, errors, unfolded_errors, tolerance)
+
+
+@functools.cache
+def live_fold_probe(key: FoldKey) -> FoldProbe:
+    """:func:`probe_live_fold` of ``key`` with the library's fold, measured once per process
+    and per key; a failed probe logs a WARNING (once), a passed one a DEBUG line."""
+    result = probe_live_fold(key)
+    worst_unfolded = max(result.unfolded_errors.values())
+    if result.ok:
+        logger.debug(
+            "live BatchNorm fold probe passed for %s: error %.2g (unfolded %.2g, tolerance %.0e)",
+            key,
+            result.worst,
+            worst_unfolded,
+            result.tolerance,
+        )
+    else:
+        logger.warning(
+            "live BatchNorm fold is WRONG on this machine for %s (torch %s): errors %s against "
+            "fp64 (unfolded layer: %.2g, tolerance %.0e)%s; such layers keep their unfolded "
+            "BatchNorm (correct, slower)",
+            key,
+            torch.__version__,
+            {k: float(f"{v:.3g}") for k, v in result.errors.items()},
+            worst_unfolded,
+            result.tolerance,
+            f", fold raised {result.failure}" if result.failure else "",
+        )
+    return result
 
 
 _PASS_THROUGH: dict[type, type] = {}
@@ -154,20 +414,54 @@ def _pass_through_class(cls: type) -> type:
     return _PASS_THROUGH[cls]
 
 
-def live_fold_frozen_batchnorm(module: nn.Module) -> int:
+def live_fold_frozen_batchnorm(
+    module: nn.Module, probe: Callable[[FoldKey], FoldProbe] | None = live_fold_probe
+) -> int:
     """Fold every ``FrozenBatchNorm2d`` after a convolution on the fly, in place, keeping every
     parameter, buffer and state-dict key (see the module docstring). Trainable BatchNorms are
-    left alone. Returns the number of folded pairs; undo with :func:`unfold_live_batchnorm`."""
+    left alone. Returns the number of folded pairs; undo with :func:`unfold_live_batchnorm`.
+
+    Each pair is folded only where ``probe`` (default :func:`live_fold_probe`, cached per
+    :class:`FoldKey`) finds the fold correct for its convolution on this machine; the others keep
+    their unfolded BatchNorm. ``probe=None`` folds without probing.
+    """
     folded = 0
+    probed: dict[FoldKey, FoldProbe] = {}
+    refused: dict[FoldKey, int] = {}
     for parent, conv_name, bn_name in conv_bn_pairs(module):
         conv, bn = getattr(parent, conv_name), getattr(parent, bn_name)
         if type(conv) is not nn.Conv2d or type(bn).__name__ != _FROZEN_NAME:
             continue
+        if probe is not None:
+            key = fold_key(conv)
+            if key not in probed:
+                probed[key] = probe(key)
+            if not probed[key].ok:
+                refused[key] = refused.get(key, 0) + 1
+                continue
         conv.__class__ = LiveFoldedConv2d
         object.__setattr__(conv, "_folded_bn", (bn,))
         bn.__class__ = _pass_through_class(type(bn))
         folded += 1
+    fresh = [key for key in probed if key not in _REPORTED]
+    if fresh or refused:
+        _REPORTED.update(fresh)
+        logger.info(
+            "live BatchNorm fold: %d pairs folded, %d kept unfolded; probed %d layer shapes on "
+            "this machine (worst fold error %.2g)%s",
+            folded,
+            sum(refused.values()),
+            len(probed),
+            max(p.worst for p in probed.values()),
+            "; probe failed for " + "; ".join(f"{n} x {k}" for k, n in refused.items())
+            if refused
+            else "",
+        )
     return folded
+
+
+# Keys whose probe a summary line has already reported (the line is logged once per key).
+_REPORTED: set[FoldKey] = set()
 
 
 def unfold_live_batchnorm(module: nn.Module) -> int:
@@ -185,10 +479,14 @@ def unfold_live_batchnorm(module: nn.Module) -> int:
 
 
 @contextlib.contextmanager
-def live_folded_batchnorm(module: nn.Module, enabled: bool = True) -> Iterator[int]:
-    """Context manager: :func:`live_fold_frozen_batchnorm` on entry (if ``enabled``), undone
-    on exit; yields the number of folded pairs."""
-    count = live_fold_frozen_batchnorm(module) if enabled else 0
+def live_folded_batchnorm(
+    module: nn.Module,
+    enabled: bool = True,
+    probe: Callable[[FoldKey], FoldProbe] | None = live_fold_probe,
+) -> Iterator[int]:
+    """Context manager: :func:`live_fold_frozen_batchnorm` on entry (if ``enabled``; ``probe``
+    as there), undone on exit; yields the number of folded pairs."""
+    count = live_fold_frozen_batchnorm(module, probe) if enabled else 0
     try:
         yield count
     finally:
