@@ -112,6 +112,41 @@ def test_matmul_patchify_equals_the_convolution(
     torch.testing.assert_close(got, ref, atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.parametrize("channels_last", [False, True])
+@pytest.mark.parametrize(("channels", "patch"), [(6, 16), (3, 16), (3, 14)])
+def test_matmul_patchify_trains_like_the_convolution(
+    channels: int, patch: int, channels_last: bool
+) -> None:
+    """The backward too (Sparsh's and T3's patch embeddings train when unfrozen): output and
+    input, weight and bias gradients in fp32 against the convolution in fp64, as close as the
+    fp32 convolution itself (measured on an AMD EPYC: every entry within 4e-7 of the largest)."""
+    gen = torch.Generator().manual_seed(0)
+    conv = nn.Conv2d(channels, 32, patch, stride=patch).double()
+    x = torch.randn(2, channels, 3 * patch + 5, 2 * patch, generator=gen, dtype=torch.float64)
+    grad = torch.randn(2, 32, 3, 2, generator=gen, dtype=torch.float64)
+
+    def run(layer: nn.Conv2d, x: torch.Tensor) -> list[torch.Tensor]:
+        layer.zero_grad(set_to_none=True)
+        x = x.detach().requires_grad_(True)
+        y = layer(x)
+        y.backward(grad.to(y.dtype))
+        assert x.grad is not None and layer.weight.grad is not None and layer.bias is not None
+        assert layer.bias.grad is not None
+        return [y.detach(), x.grad, layer.weight.grad, layer.bias.grad]
+
+    reference = run(conv, x)
+    fast = conv.float()
+    x32 = x.float()
+    if channels_last:
+        fast = fast.to(memory_format=torch.channels_last)
+        x32 = x32.contiguous(memory_format=torch.channels_last)
+    got = run(MatmulPatchConv.from_conv(fast), x32)
+    names = ("output", "grad_input", "grad_weight", "grad_bias")
+    for name, g, ref in zip(names, got, reference, strict=True):
+        error = float((g.double() - ref).abs().max() / ref.abs().max())
+        assert error < 1e-5, (name, error)
+
+
 @needs_bf16
 @pytest.mark.parametrize("channels", [1, 2, 3, 4, 5, 6, 8, 12])
 @pytest.mark.parametrize("patch", [14, 16])
