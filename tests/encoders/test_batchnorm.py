@@ -174,7 +174,7 @@ def _assert_same_gradients(
 def test_live_fold_keeps_the_state_dict() -> None:
     folded = _resnet()
     before = folded.state_dict(keep_vars=True)
-    assert live_fold_frozen_batchnorm(folded, probe=None) == 20
+    assert live_fold_frozen_batchnorm(folded, probe=False) == 20
     after = folded.state_dict(keep_vars=True)
     assert list(after) == list(before)
     assert all(after[k] is before[k] for k in before), "the very same tensors, nothing copied"
@@ -263,16 +263,16 @@ def test_stem_gradient_jumps_come_from_ties_not_the_fold() -> None:
 def test_unfold_restores_the_plain_modules() -> None:
     model = _resnet()
     reference = copy.deepcopy(model)
-    live_fold_frozen_batchnorm(model, probe=None)
+    live_fold_frozen_batchnorm(model, probe=False)
     assert unfold_live_batchnorm(model) == 20
     assert [type(m) for m in model.modules()] == [type(m) for m in reference.modules()]
     assert not hasattr(model.conv1, "_folded_bn")
-    assert live_fold_frozen_batchnorm(model, probe=None) == 20, "and it can be folded again"
+    assert live_fold_frozen_batchnorm(model, probe=False) == 20, "and it can be folded again"
 
 
 def test_context_manager_undoes_the_fold_even_on_error() -> None:
     model = _resnet()
-    with pytest.raises(KeyError), live_folded_batchnorm(model, probe=None) as count:
+    with pytest.raises(KeyError), live_folded_batchnorm(model, probe=False) as count:
         assert count == 20 and type(model.conv1) is LiveFoldedConv2d
         raise KeyError("boom")
     assert type(model.conv1) is nn.Conv2d
@@ -282,7 +282,7 @@ def test_context_manager_undoes_the_fold_even_on_error() -> None:
 
 def test_a_copy_of_a_live_folded_model_reads_its_own_batchnorm() -> None:
     model = _resnet()
-    live_fold_frozen_batchnorm(model, probe=None)
+    live_fold_frozen_batchnorm(model, probe=False)
     twin = copy.deepcopy(model)
     assert twin.conv1._folded_bn[0] is twin.bn1
     with torch.no_grad():
@@ -296,7 +296,7 @@ def test_inference_fold_of_a_live_folded_model_folds_once() -> None:
     x = torch.randn(1, 3, 64, 64, generator=torch.Generator().manual_seed(2))
     with torch.no_grad():
         expected = model.forward_features(x)
-    live_fold_frozen_batchnorm(model, probe=None)
+    live_fold_frozen_batchnorm(model, probe=False)
     assert fold_frozen_batchnorm(model) == 20
     assert type(model.conv1) is nn.Conv2d and isinstance(model.bn1, nn.Identity)
     with torch.no_grad():

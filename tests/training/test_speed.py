@@ -9,7 +9,13 @@ from typing import Any
 import pytest
 import torch
 
-from tactile_zoo.encoders.batchnorm import LiveFoldedConv2d, conv_bn_pairs
+import tactile_zoo as tz
+from tactile_zoo.encoders.batchnorm import (
+    LiveFoldedConv2d,
+    conv_bn_pairs,
+    fold_key,
+    live_fold_probe,
+)
 from tactile_zoo.training import RunConfig, runtime, speed
 from tactile_zoo.training.runtime import resolve_amp
 
@@ -93,12 +99,14 @@ def test_every_switch_reaches_every_task(
 
         def call(*args: Any) -> Any:
             # What the step sees: autocast on, 4-D weights channels-last, no frozen
-            # BatchNorm left unfolded after a convolution.
+            # BatchNorm left unfolded after a convolution (but where this machine's probe
+            # found the fold wrong for that layer shape).
             four_d = [p for p in module.parameters() if p.dim() == 4]
             unfolded = [
                 pair
                 for pair in conv_bn_pairs(module)
                 if type(getattr(pair[0], pair[2])).__name__ == "FrozenBatchNorm2d"
+                and live_fold_probe(fold_key(getattr(pair[0], pair[1]))).ok
             ]
             seen["forward"].append(
                 (
@@ -160,3 +168,23 @@ def test_bf16_loss_curve_follows_fp32_over_50_steps() -> None:
     assert fp32[-1] < 0.7 * fp32[0], "the fixed batch is being fitted"
     worst = max(abs(b - f) / f for f, b in zip(fp32, bf16, strict=True))
     assert worst <= BF16_LOSS_TOLERANCE, f"bf16 deviates from fp32 by {worst:.3f} (relative)"
+
+
+def test_the_training_fold_keeps_the_batchnorm_where_the_machine_probe_fails(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """What fit() enters (speed.folded_frozen_batchnorm) asks the per-process probe; a layer
+    shape it finds wrong stays unfolded for the run, the others fold."""
+    from tactile_zoo.encoders import batchnorm
+
+    def stem_is_wrong(key: batchnorm.FoldKey) -> batchnorm.FoldProbe:
+        error = 1.0 if key.kernel_size == (7, 7) else 0.0
+        return batchnorm.FoldProbe(key, {"grad_weight": error}, {"grad_weight": 0.0}, 1e-4)
+
+    monkeypatch.setattr(batchnorm, "live_fold_probe", stem_is_wrong)
+    encoder = tz.create_encoder("resnet18", img_size=(32, 32))
+    with speed.folded_frozen_batchnorm(encoder) as count:
+        assert count == 19
+        assert type(encoder.backbone.conv1) is torch.nn.Conv2d
+        assert type(encoder.backbone.layer1[0].conv1) is LiveFoldedConv2d
+    assert not any(type(m) is LiveFoldedConv2d for m in encoder.modules())

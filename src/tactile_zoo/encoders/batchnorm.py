@@ -23,22 +23,39 @@ names the shape and the errors), as :func:`~tactile_zoo.encoders.patchify.bf16_p
 does for the bf16 patch convolution. The probe checks one linear layer, so it measures the
 kernels alone, free of the network's kinks (below).
 
-**What issue 21's "2.4 % wrong gradient" was.** On an AMD EPYC (AVX2) the fold's ``conv1``
-gradient of a frozen-BN ResNet-18 differed from fp64 by 2.4 % of its largest entry. No kernel is
-wrong: the deviation is one max-pool window whose two largest inputs differ by 1.2e-7 in fp32
-(1 ulp at 0.53). The fold's rounding (a different, equally accurate one: output rms error vs
-fp64 1.47e-7 folded, 1.36e-7 unfolded) picks the other argmax, so that window's gradient
-(0.0059) lands on the neighbouring pixel. A ReLU input within rounding of 0 does the same. The
-unfolded fp32 model does it as often on other draws. Over 200 random ResNet stems (conv 7x7/2 ->
-BN -> ReLU -> max-pool 3/2 in plain torch; the same construction is
-``tests/encoders/test_batchnorm.py::test_stem_gradient_jumps_come_from_ties_not_the_fold``)
-the conv weight gradient against fp64 was, at worst: without ReLU / max-pool, 2.5e-6 folded,
-2.7e-6 unfolded, 3.6e-7 / 3.0e-7 with oneDNN off; with them, 1.5e-2 folded, 7.0e-3 folded with
-oneDNN off, 5.7e-3 unfolded with oneDNN off, each from a single flipped argmax or ReLU sign
-(1.1e-6 unfolded with oneDNN: no flip in those 200 draws, by chance). In a ResNet-18, every
-layer above 2e-6 coincided with exactly one flipped branch and every run without a flip stayed
-within 1.6e-6. A gradient test through ReLU / max-pool therefore has to hold the branches
-fixed (the tests replay the fp64 reference's ReLU masks and argmaxes).
+**What issue 21's "2.4 % wrong gradient" was.** On an AMD EPYC (AVX2) the live-folded
+ResNet-18's ``conv1`` gradient differed from fp64 by 2.4 % of its largest entry. No kernel is
+wrong. One max-pool window after the stem had its two largest inputs 1.2e-7 apart in fp32
+(1 ulp at 0.53). The fold rounds differently but not worse (output rms error against fp64
+1.47e-7 folded, 1.36e-7 unfolded), picked the other argmax, and that window's gradient (0.0059)
+went to the neighbouring pixel. A ReLU input within rounding of zero does the same. The
+unfolded model does it as often on other draws, with oneDNN on or off. Minimal reproduction,
+plain torch::
+
+    # a ResNet stem: conv 7x7/2 -> frozen BN (s, t) -> ReLU -> max-pool 3/2, x (2, 3, 64, 96)
+    w32 = w.float().requires_grad_()
+    y = F.conv2d(x, w32 * s.view(-1, 1, 1, 1), t, stride=2, padding=3)  # folded, or
+    # y = F.conv2d(x, w32, None, 2, 3) * s.view(1, -1, 1, 1) + t.view(1, -1, 1, 1)  # unfolded
+    F.max_pool2d(F.relu(y), 3, 2, 1).square().mean().backward()  # w32.grad vs fp64
+
+Over 200 random draws, worst ``w32.grad`` error against fp64, relative to its largest entry:
+
+==========================  ==================  ===============
+path                        conv + BN only      + ReLU, max-pool
+==========================  ==================  ===============
+folded, oneDNN              2.5e-6              1.5e-2
+unfolded, oneDNN            2.7e-6              1.1e-6
+folded, oneDNN off          3.6e-7              7.0e-3
+unfolded, oneDNN off        3.0e-7              5.7e-3
+==========================  ==================  ===============
+
+Each large number comes from one flipped argmax or ReLU sign. The unfolded oneDNN path had no
+flip in those 200 draws by chance; on another ResNet-18 draw it is the one that is off, by
+1.2e-2. In seven ResNet-18 draws (folded and unfolded, oneDNN on and off), every layer above
+2e-6 had exactly one flipped branch, and every run without a flip stayed within 1.6e-6. A
+gradient test through ReLU / max-pool must hold the branches fixed: the tests replay the fp64
+run's ReLU masks and argmaxes
+(``tests/encoders/test_batchnorm.py::test_stem_gradient_jumps_come_from_ties_not_the_fold``).
 """
 
 from __future__ import annotations
@@ -415,16 +432,18 @@ def _pass_through_class(cls: type) -> type:
 
 
 def live_fold_frozen_batchnorm(
-    module: nn.Module, probe: Callable[[FoldKey], FoldProbe] | None = live_fold_probe
+    module: nn.Module, probe: bool | Callable[[FoldKey], FoldProbe] = True
 ) -> int:
     """Fold every ``FrozenBatchNorm2d`` after a convolution on the fly, in place, keeping every
     parameter, buffer and state-dict key (see the module docstring). Trainable BatchNorms are
     left alone. Returns the number of folded pairs; undo with :func:`unfold_live_batchnorm`.
 
-    Each pair is folded only where ``probe`` (default :func:`live_fold_probe`, cached per
-    :class:`FoldKey`) finds the fold correct for its convolution on this machine; the others keep
-    their unfolded BatchNorm. ``probe=None`` folds without probing.
+    Each pair is folded only where ``probe`` finds the fold correct for its convolution on this
+    machine (``True``: :func:`live_fold_probe`, cached per :class:`FoldKey`; or any callable
+    ``FoldKey -> FoldProbe``); the others keep their unfolded BatchNorm. ``probe=False`` folds
+    without probing.
     """
+    check = live_fold_probe if probe is True else probe or None
     folded = 0
     probed: dict[FoldKey, FoldProbe] = {}
     refused: dict[FoldKey, int] = {}
@@ -432,10 +451,10 @@ def live_fold_frozen_batchnorm(
         conv, bn = getattr(parent, conv_name), getattr(parent, bn_name)
         if type(conv) is not nn.Conv2d or type(bn).__name__ != _FROZEN_NAME:
             continue
-        if probe is not None:
+        if check is not None:
             key = fold_key(conv)
             if key not in probed:
-                probed[key] = probe(key)
+                probed[key] = check(key)
             if not probed[key].ok:
                 refused[key] = refused.get(key, 0) + 1
                 continue
@@ -482,7 +501,7 @@ def unfold_live_batchnorm(module: nn.Module) -> int:
 def live_folded_batchnorm(
     module: nn.Module,
     enabled: bool = True,
-    probe: Callable[[FoldKey], FoldProbe] | None = live_fold_probe,
+    probe: bool | Callable[[FoldKey], FoldProbe] = True,
 ) -> Iterator[int]:
     """Context manager: :func:`live_fold_frozen_batchnorm` on entry (if ``enabled``; ``probe``
     as there), undone on exit; yields the number of folded pairs."""

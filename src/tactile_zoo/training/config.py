@@ -61,7 +61,8 @@ class RunConfig:
         fold_frozen_bn: Fold every frozen BatchNorm into the convolution before it for the
             duration of training (``W * s`` computed per step: two passes over each activation
             fewer forward, one backward; parameters, buffers and checkpoints unchanged; the
-            same gradients up to float rounding).
+            same gradients up to float rounding). Each layer shape is probed on the machine
+            first; a layer whose fold the probe finds wrong keeps its BatchNorm.
         compile: Run the task's forward through ``torch.compile`` (opt-in: the first steps pay
             the compilation, minutes on a small CPU; needs a C++ compiler on the CPU).
         grad_clip: Maximum global gradient norm; ``None`` uses the task's default (ACT: its

@@ -62,7 +62,13 @@ def folded_frozen_batchnorm(
 ) -> contextlib.AbstractContextManager[int]:
     """Context manager: every frozen BatchNorm of ``module`` that follows a convolution is
     folded into it on the fly (``conv(x, W * s, b * s + t)``) until exit; the module's
-    parameters, buffers and state dict are unchanged throughout. Yields the number of pairs."""
+    parameters, buffers and state dict are unchanged throughout. Yields the number of pairs.
+
+    Each pair is folded only if its layer shape passes
+    :func:`~tactile_zoo.encoders.batchnorm.live_fold_probe` on this machine (the fold's output
+    and gradients against the unfolded layer in fp64; cached per process, a failure logged once);
+    the others keep their BatchNorm, which is correct and costs what ``fold_frozen_bn: false``
+    costs for that layer."""
     if not isinstance(module, nn.Module):
         raise TypeError(
             f"folded_frozen_batchnorm expects an nn.Module, got {type(module).__name__}"
