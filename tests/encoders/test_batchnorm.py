@@ -375,6 +375,8 @@ def test_the_probe_is_per_layer_shape() -> None:
 
 
 def test_probe_keys_and_cache() -> None:
+    with torch.inference_mode():  # the probe runs its backward whatever mode it is called in
+        assert probe_live_fold(fold_key(nn.Conv2d(4, 6, 3, 1, 1))).errors
     conv = nn.Conv2d(4, 6, 3, 1, 1)
     key = fold_key(conv)
     assert key.bias and key.dtype == torch.float32 and not key.channels_last

@@ -356,12 +356,17 @@ def probe_live_fold(key: FoldKey, fold_forward: FoldForward = live_fold_forward)
     batch (2) are the probe's own: the kernels' choice can depend on them too, so this checks the
     layer's geometry and dtype, not every activation size.
     """
-    ref_conv, ref_bn, x64, grad64 = _probe_layers(key)
     tolerance = LIVE_FOLD_TOLERANCE.get(key.dtype, LIVE_FOLD_TOLERANCE[torch.bfloat16])
     weight_format = torch.channels_last if key.channels_last else torch.contiguous_format
     errors: dict[str, float] = {}
     unfolded_errors: dict[str, float] = {}
-    with torch.enable_grad(), torch.autocast(torch.device(key.device).type, enabled=False):
+    device_type = torch.device(key.device).type
+    with (
+        torch.inference_mode(False),
+        torch.enable_grad(),
+        torch.autocast(device_type, enabled=False),
+    ):
+        ref_conv, ref_bn, x64, grad64 = _probe_layers(key)
         reference = _run_probe(ref_conv, ref_bn, x64, grad64, _unfolded)
         conv = copy.deepcopy(ref_conv).to(key.device, key.dtype)
         conv = conv.to(memory_format=weight_format)
