@@ -74,7 +74,11 @@ default (*required* when there is none) and the description is the class docstri
 
 Training is driven by one config file: `tactile-zoo train CONFIG [--set key=value ...]`, where
 `CONFIG` is a YAML or JSON mapping of these fields and each `--set` overrides one (dotted keys
-reach into nested settings, e.g. `--set policy.chunk_size=60`).
+reach into nested settings, e.g. `--set policy.chunk_size=60`). Every value is checked against
+the type in its table before anything runs (`tactile_zoo.config_files`: an int is a float, a
+list a tuple; a quoted number is not a number and a bool is only `true`/`false`), and a
+mapping that holds another class's fields (`policy`, `station`, `teleop`, `leader`, `runner`,
+`objective`) is checked against that class, did-you-mean included.
 """
 
 # Sections start at the docstring's own indentation ("Attributes:", "Example:", ...).

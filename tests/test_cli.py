@@ -2,14 +2,15 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
 
 from tactile_zoo.cli import main, make_parser
+from tactile_zoo.config_files import resolve_config_paths
 from tactile_zoo.data import episode_path, write_episode
 from tactile_zoo.training.checkpoint import latest_checkpoint
-from tactile_zoo.training.config import resolve_config_paths
 
 
 def test_list_shows_components_params_and_licences(capsys: pytest.CaptureFixture[str]) -> None:
@@ -134,3 +135,213 @@ def test_ctrl_c_prints_the_resume_command_and_exits_130(
     monkeypatch.setattr(SARLTask, "forward", forward)
     assert main(["train", str(config), "--set", "log_every=1"]) == 0
     assert "trained steps 2..3" in capsys.readouterr().out
+
+
+# --------------------------------------------------------------------------- bad configs
+
+#: The working configs the corpus below breaks one field at a time (relative paths: the folder
+#: of the config file; no dataset, policy or device exists, and none is needed: every case must
+#: be refused before one would be touched).
+_GOOD: dict[str, dict[str, object]] = {
+    "train": {"task": "act", "output_dir": "out", "dataset": "data", "steps": 1},
+    "record": {
+        "station": {"fake_sensors": True, "fake_arm": True, "cameras": {"front": ""}},
+        "output_dir": "episodes",
+        "episodes": 1,
+        "steps": 2,
+        "source": "hold",
+    },
+    "run-policy": {
+        "station": {"fake_sensors": True, "fake_arm": True, "cameras": {"front": ""}},
+        "policy": "policy",
+        "steps": 2,
+        "log": "logs/run.json",
+    },
+}
+
+_DELETE = object()
+
+#: (command, changed keys (dotted; _DELETE removes one) or raw file text, expected in stderr).
+BAD_CONFIGS: list[tuple[str, dict[str, object] | str, str]] = [
+    ("train", {"val_samples": "many"}, "val_samples: expected int, got 'many'"),
+    ("train", {"num_background_frames": "fifty"}, "num_background_frames: expected int"),
+    ("train", {"grad_clip": "none"}, "grad_clip: expected float or null, got 'none'"),
+    ("train", {"val_episodes": "one"}, "val_episodes: expected int or list[int], got 'one'"),
+    ("train", {"dataset": _DELETE}, "dataset: required, but missing"),
+    ("train", {"output_dir": "a_file"}, "output_dir: "),
+    ("train", {"policy.chunk_szie": 3}, "did you mean 'policy.chunk_size'?"),
+    ("train", {"policy.chunk_size": 2.5}, "policy.chunk_size: expected int, got 2.5"),
+    ("train", {"policy.chunk_size": 0}, "policy.chunk_size must be a positive int, got 0"),
+    (
+        "train",
+        {"encoder": "sparsh", "encoder_kwargs": {"embed_dimm": 3}},
+        "did you mean 'encoder_kwargs.embed_dim'?",
+    ),
+    ("train", {"encoder": "resnet18", "fusion": "concatt"}, "fusion: unknown fusion 'concatt'"),
+    ("train", {"channels_last": "no"}, "channels_last: expected bool, got 'no'"),
+    ("train", {"steps": 0}, "RunConfig.steps must be a positive int"),
+    ("train", {"amp": "bf15"}, "amp: expected one of"),
+    ("train", {"stepz": 3}, "'stepz' (did you mean 'steps'?)"),
+    ("train", {"task": "actt"}, "task: expected one of act, "),
+    ("train", {"task": _DELETE}, "task: required"),
+    ("train", {"task": "sarl", "dataset": _DELETE, "objective": {"tempp": 1}}, "objective.tempp"),
+    ("train", "task: act\nsteps: [1, 2\noutput_dir: out\n", "cfg.yaml:3:"),
+    ("record", {"station.max_joint_step": "0.05"}, "station.max_joint_step: expected float"),
+    ("record", {"drop_stale": "no"}, "drop_stale: expected bool, got 'no'"),
+    (
+        "record",
+        {"station.camera_width": -64},
+        "station.camera_width must be a positive int, got -64",
+    ),
+    ("record", {"station.home": [0.0, 0.0]}, "station.home: expected 7 joint"),
+    ("record", {"station.colour": 1}, "unknown field 'station.colour'"),
+    ("record", {"output_dir": "a_file"}, "output_dir: "),
+    ("record", {"episodes": "ten"}, "episodes: expected int, got 'ten'"),
+    ("record", {"episodes": 0}, "episodes must be a positive integer"),
+    ("record", {"teleop.feedback_gain": 3.0}, "teleop.feedback_gain: G_h must be in"),
+    ("record", {"teleop.kp": "stiff"}, "teleop.kp: expected tuple"),
+    ("record", {"leader.realtime": "yes"}, "leader.realtime: expected bool"),
+    ("record", "station: {fake_arm: true\n", "cfg.yaml:2:"),
+    ("run-policy", {"runner": {"bogus": 1}}, "unknown field 'runner.bogus'"),
+    ("run-policy", {"runner": {"max_deadline_misses": "3"}}, "runner.max_deadline_misses"),
+    ("run-policy", {"log": "a_file/run.json"}, "log: cannot create"),
+    ("run-policy", {"steps": 1.5}, "steps: expected int, got 1.5"),
+    ("run-policy", {"policy": _DELETE}, "'policy' (an exported policy folder) is required"),
+]
+
+
+def _set(values: dict[str, object], dotted: str, value: object) -> None:
+    *parents, leaf = dotted.split(".")
+    node: Any = values
+    for part in parents:
+        node = node.setdefault(part, {})
+    if value is _DELETE:
+        node.pop(leaf)
+    else:
+        node[leaf] = value
+
+
+def _work_started(*_: object, **__: object) -> None:
+    raise AssertionError("a bad config reached the work (a policy, a device or training)")
+
+
+@pytest.fixture()
+def no_work(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Loading a policy, connecting a station or starting training fails the test."""
+    from tactile_zoo import act, training
+    from tactile_zoo.hw import station
+
+    monkeypatch.setattr(training, "fit", _work_started)
+    monkeypatch.setattr(act.ACTPolicy, "from_pretrained", _work_started)
+    monkeypatch.setattr(station.FR3Station, "from_config", _work_started)
+
+
+def _run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
+    try:
+        code = main(argv)
+    except SystemExit as exit_:  # argparse refusals
+        code = int(exit_.code or 0)
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("command", "change", "expected"),
+    BAD_CONFIGS,
+    ids=[f"{c}-{'-'.join(x) if isinstance(x, dict) else 'yaml'}" for c, x, _ in BAD_CONFIGS],
+)
+def test_a_bad_config_is_exit_2_naming_the_field_before_any_work(
+    command: str,
+    change: dict[str, object] | str,
+    expected: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    no_work: None,
+) -> None:
+    (tmp_path / "a_file").write_text("not a folder")
+    config = tmp_path / "cfg.yaml"
+    if isinstance(change, str):
+        config.write_text(change)
+    else:
+        values = json.loads(json.dumps(_GOOD[command]))
+        for key, value in change.items():
+            _set(values, key, value)
+        config.write_text(yaml.safe_dump(values))
+    code, err = _run([command, str(config)], capsys)
+    assert code == 2, err
+    assert err.startswith("tactile-zoo: error: ") and expected in err, err
+    assert "Traceback" not in err and err.count("\n") == 1, err
+
+
+BAD_SIM_ARGS: list[tuple[list[str], str]] = [
+    (
+        ["eval", "--policy", "p", "--camera-hw", "0", "0"],
+        "argument --camera-hw: expected an integer >= 1, got 0",
+    ),
+    (
+        ["eval", "--policy", "p", "--episodes", "-1"],
+        "argument --episodes: expected an integer >= 1",
+    ),
+    (["eval", "--policy", "p", "--episodes", "0"], "argument --episodes: expected an integer >= 1"),
+    (
+        ["eval", "--policy", "p", "--max-steps", "0"],
+        "argument --max-steps: expected an integer >= 1",
+    ),
+    (["eval", "--policy", "p", "--episodes", "two"], "argument --episodes: expected an integer"),
+    (["eval", "--policy", "p", "--json", "{tmp}"], "--json: "),
+    (["record", "--out", "d", "--episodes", "-1"], "argument --episodes: expected an integer >= 1"),
+    (["record", "--out", "d", "--episodes", "1", "--camera-hw", "24", "-32"], "--camera-hw"),
+    (["record", "--out", "d", "--episodes", "1", "--max-steps", "0"], "argument --max-steps"),
+    (["record", "--out", "{tmp}/a_file", "--episodes", "1"], "--out: "),
+    (["view", "--steps", "0"], "argument --steps: expected an integer >= 1"),
+    (["view", "--out", "{tmp}"], "--out: "),
+]
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"), BAD_SIM_ARGS, ids=[" ".join(a) for a, _ in BAD_SIM_ARGS]
+)
+def test_bad_sim_arguments_are_exit_2_naming_the_option_before_any_work(
+    argv: list[str],
+    expected: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    no_work: None,
+) -> None:
+    (tmp_path / "a_file").write_text("not a folder")
+    code, err = _run(["sim", *(a.format(tmp=tmp_path) for a in argv)], capsys)
+    assert code == 2, err
+    assert expected in err and "error: " in err and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["train", "{cfg}"], "tactile-zoo: error: val_samples: expected int, got 'many'"),
+        (["sim", "eval", "--policy", "p", "--camera-hw", "0", "0"], "argument --camera-hw"),
+    ],
+)
+def test_a_real_process_prints_one_error_line_and_exits_2(
+    argv: list[str], expected: str, tmp_path: Path
+) -> None:
+    import os
+    import subprocess
+    import sys
+
+    import tactile_zoo
+
+    # The sources under test first, whatever the working directory.
+    src = str(Path(tactile_zoo.__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([src, os.environ.get("PYTHONPATH", "")])}
+    config = tmp_path / "cfg.yaml"
+    config.write_text(yaml.safe_dump({**_GOOD["train"], "val_samples": "many"}))
+    argv = [a.format(cfg=config) for a in argv]
+    proc = subprocess.run(
+        [sys.executable, "-m", "tactile_zoo.cli", *argv],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+        env=env,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert expected in proc.stderr and "Traceback" not in proc.stderr, proc.stderr

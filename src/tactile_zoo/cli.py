@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import difflib
 import itertools
 import json
 import logging
@@ -16,6 +17,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 import torch
 
+from .config_files import at_least
 from .registry import ENCODERS, FUSIONS, Entry
 from .signals import terminate_as_interrupt
 
@@ -160,8 +162,16 @@ def task_class(name: object) -> type[TrainingTask]:
     """The :class:`~tactile_zoo.training.TrainingTask` subclass of a task name."""
     import importlib
 
+    from .config_files import ConfigError
+
+    if name is None:
+        raise ConfigError(f"task: required (one of {', '.join(TASKS)})", field="task")
     if not isinstance(name, str) or name not in TASKS:
-        raise ValueError(f"training config: 'task' must be one of {', '.join(TASKS)}, got {name!r}")
+        close = difflib.get_close_matches(str(name), TASKS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError(
+            f"task: expected one of {', '.join(TASKS)}, got {name!r}{hint}", field="task"
+        )
     module, cls = TASKS[name].split(":")
     return getattr(importlib.import_module(module), cls)
 
@@ -170,10 +180,11 @@ def train_from_config(values: dict[str, object], overrides: Sequence[str] = ()) 
     """Run a training config mapping (``task`` + runtime + task fields); returns the FitResult.
 
     Relative paths in ``values`` are taken as they are: resolve them against the config file
-    first (:func:`~tactile_zoo.training.config.resolve_config_paths`), as ``train`` does.
+    first (:func:`~tactile_zoo.config_files.resolve_config_paths`), as ``train`` does.
     """
+    from .config_files import apply_overrides
     from .training import fit
-    from .training.config import apply_overrides, split_config
+    from .training.config import split_config
 
     values = apply_overrides(values, overrides)
     cls = task_class(values.pop("task", None))
@@ -183,8 +194,8 @@ def train_from_config(values: dict[str, object], overrides: Sequence[str] = ()) 
 
 def _resume_hint(args: argparse.Namespace, values: dict[str, object]) -> str:
     """What to tell the user after Ctrl-C: the latest checkpoint and the command resuming it."""
+    from .config_files import apply_overrides
     from .training.checkpoint import latest_checkpoint
-    from .training.config import apply_overrides
 
     output_dir = apply_overrides(values, args.set or ()).get("output_dir")
     latest = latest_checkpoint(str(output_dir)) if isinstance(output_dir, str) else None
@@ -205,7 +216,7 @@ def _resume_hint(args: argparse.Namespace, values: dict[str, object]) -> str:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from .training.config import read_mapping_file, resolve_config_paths
+    from .config_files import read_mapping_file, resolve_config_paths
 
     values = resolve_config_paths(read_mapping_file(args.config), args.config)
     try:
@@ -305,7 +316,7 @@ def _import_lerobot_parser(command: Any) -> None:
         help="closed where state[INDEX] > VALUE (INDEX:<VALUE: below)",
     )
     p.add_argument("--task", help="task name for every episode (default: LeRobot's)")
-    p.add_argument("--episodes", nargs="+", type=int, metavar="N", help="episode indices")
+    p.add_argument("--episodes", nargs="+", type=at_least(0), metavar="N", help="episode indices")
     p.add_argument("--tactile-color-order", choices=("RGB", "BGR"), default="RGB")
     p.add_argument("--revision", help="hub revision of a dataset id")
     p.add_argument("--overwrite", action="store_true", help="replace existing episode files")
@@ -320,8 +331,8 @@ def cmd_devices(_: argparse.Namespace) -> int:
 
 
 def _hw_config(args: argparse.Namespace, cls_name: str) -> Any:
+    from .config_files import read_mapping_file
     from .hw import commands
-    from .training.config import read_mapping_file
 
     values = read_mapping_file(args.config, what=f"{args.command} config")
     return commands.load_config(getattr(commands, cls_name), values, args.set or (), args.config)
@@ -420,7 +431,10 @@ def make_parser() -> argparse.ArgumentParser:
         "--full", action="store_true", help="every registered pair (default: representative ones)"
     )
     demo.add_argument(
-        "--act-steps", type=int, default=None, help="ACT training steps (0 skips the ACT part)"
+        "--act-steps",
+        type=at_least(0),
+        default=None,
+        help="ACT training steps (0 skips the ACT part)",
     )
     demo.set_defaults(func=cmd_demo)
     train = command(
@@ -448,7 +462,7 @@ def make_parser() -> argparse.ArgumentParser:
     check.add_argument("dir", help="folder of *.hdf5 episodes")
     check.add_argument(
         "--background-frames",
-        type=int,
+        type=at_least(1),
         default=None,
         metavar="N",
         help="leading frames that must be blank (num_background_frames; default 50)",

@@ -21,18 +21,24 @@ def _fmt_shape(shape: Sequence[object]) -> str:
     return "(" + ", ".join(str(s) for s in shape) + ")"
 
 
-def unknown_field_error(owner: str, unknown: Iterable[str], known: Iterable[str]) -> ValueError:
+def unknown_field_error(
+    owner: str, unknown: Iterable[str], known: Iterable[str], prefix: str = ""
+) -> ValueError:
     """``<owner>: unknown field 'stepz' (did you mean 'steps'?); known: ...``, for the caller to raise.
 
     The one message for a misspelt key, whether it is a config file's field, a ``--set``
-    override or an ``encoder_kwargs`` / ``fusion_kwargs`` entry.
+    override or an ``encoder_kwargs`` / ``fusion_kwargs`` entry. ``prefix`` (``"policy."``)
+    is shown before every name; the closest match is found on the names without it, so a
+    shared prefix does not make unrelated names look alike.
     """
     known = sorted(known)
     parts = []
     for name in sorted(unknown):
         close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
-        parts.append(f"{name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
-    return ValueError(f"{owner}: unknown field {', '.join(parts)}; known: {', '.join(known)}")
+        hint = f" (did you mean {prefix + close[0]!r}?)" if close else ""
+        parts.append(f"{prefix + name!r}{hint}")
+    names = ", ".join(prefix + k for k in known)
+    return ValueError(f"{owner}: unknown field {', '.join(parts)}; known: {names}")
 
 
 def check_tensor(x: object, name: str) -> torch.Tensor:

@@ -111,3 +111,53 @@ def test_run_policy_on_a_dry_run_station_writes_the_log(
     log = json.loads((tmp_path / "logs" / "run.json").read_text())
     assert len(log["steps"]) == 4
     assert all(len(s["action"]) == 8 for s in log["steps"])
+
+
+def test_every_block_is_checked_before_the_station_or_leader_connects(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Before: the teleop gains were checked after the station and the leader arm connected
+    # (the error named the leader), a quoted number reached the station as a string and a
+    # quoted "no" turned drop_stale on.
+    path = _record_config(tmp_path)
+    teleop = ["--set", "source=teleop", "--set", "leader.host=127.0.0.254"]
+    assert main(["record", str(path), *teleop, "--set", "teleop.feedback_gain=3.0"]) == 2
+    err = capsys.readouterr().err
+    assert "teleop.feedback_gain: G_h must be in [1.0, 1.5]" in err and "leader" not in err
+    assert main(["record", str(path), "--set", 'station.max_joint_step="0.05"']) == 2
+    assert "station.max_joint_step: expected float, got '0.05'" in capsys.readouterr().err
+    assert main(["record", str(path), "--set", 'drop_stale="no"']) == 2
+    assert "drop_stale: expected bool, got 'no'" in capsys.readouterr().err
+    assert not (tmp_path / "episodes").exists()
+
+
+def test_run_policy_refuses_an_unwritable_log_before_the_rollout(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], one_thread: None
+) -> None:
+    # Before: the rollout ran, then writing the log under a plain file crashed (log lost).
+    from ..act.tiny import station_policy
+
+    station_policy().save_pretrained(tmp_path / "policy")
+    (tmp_path / "logs").write_text("a file where the log folder should be")
+    cfg = {
+        "station": {
+            "fake_sensors": True,
+            "fake_arm": True,
+            "camera_width": 32,
+            "camera_height": 24,
+            "cameras": {"front": ""},
+        },
+        "policy": "policy",
+        "steps": 4,
+        "log": "logs/run.json",
+    }
+    (tmp_path / "run.yaml").write_text(yaml.safe_dump(cfg))
+    assert main(["run-policy", str(tmp_path / "run.yaml")]) == 2
+    captured = capsys.readouterr()
+    assert "log: cannot create" in captured.err and "is a file" in captured.err
+    assert captured.out == ""  # no rollout summary: nothing ran
+    cfg["runner"] = {"bogus": 1}
+    cfg["log"] = "run.json"
+    (tmp_path / "run.yaml").write_text(yaml.safe_dump(cfg))
+    assert main(["run-policy", str(tmp_path / "run.yaml")]) == 2
+    assert "unknown field 'runner.bogus'" in capsys.readouterr().err

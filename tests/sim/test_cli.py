@@ -35,6 +35,13 @@ def test_view_writes_a_contact_sheet(tmp_path, capsys) -> None:
     assert "wrote" in capsys.readouterr().out
 
 
+def test_view_of_one_step_is_one_row(tmp_path, capsys) -> None:
+    # Before: --steps 1 divided by zero choosing the steps shown.
+    out = tmp_path / "sheet.png"
+    assert main(["sim", "view", "--task", "PressHold", "--steps", "1", "--out", str(out)]) == 0
+    assert cv2.imread(str(out)).shape[0] == 160
+
+
 @pytest.mark.slow
 def test_record_then_eval(tmp_path, capsys) -> None:
     demos = tmp_path / "demos"

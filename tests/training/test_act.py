@@ -105,7 +105,7 @@ def test_config_files_and_unknown_fields(tmp_path: Path) -> None:
     values["policy"] = {"chunk_size": 5}
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(values))
     (tmp_path / "c.json").write_text(json.dumps(values))
-    from tactile_zoo.training.config import apply_overrides, read_mapping_file
+    from tactile_zoo.config_files import apply_overrides, read_mapping_file
 
     for name in ("c.yaml", "c.json"):
         flat = read_mapping_file(tmp_path / name)

@@ -120,5 +120,5 @@ def test_wrong_encoder_is_refused() -> None:
         SARLObjective(torch.nn.Linear(2, 2))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="pretrains encoders"):
         SARLTask(_config(encoder="unit"))
-    with pytest.raises(ValueError, match="did you mean 'proj_dim'"):
+    with pytest.raises(ValueError, match="did you mean 'objective.proj_dim'"):
         SARLTask(_config(objective={"proj_dimm": 8}))

@@ -137,7 +137,7 @@ def test_cli_train_unit(
     ("override", "message"),
     [
         ("encoder=resnet18", "pretrains encoders"),
-        ("objective.betta=0.3", "did you mean 'beta'"),
+        ("objective.betta=0.3", "did you mean 'objective.beta'"),
         ("closed_fractoin=0.5", "did you mean 'closed_fraction'"),
     ],
 )

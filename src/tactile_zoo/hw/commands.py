@@ -34,8 +34,17 @@ from typing import Any
 
 import numpy as np
 
+from ..config_files import (
+    apply_overrides,
+    build_config,
+    nested,
+    output_path,
+    resolve_config_paths,
+)
+from ..rollout import PolicyRunner
 from ..rollout.station import Observation
 from .station import FR3Station, FR3StationConfig
+from .teleop import TeleopConfig
 
 logger = logging.getLogger(__name__)
 
@@ -75,14 +84,14 @@ class RecordConfig:
         drop_stale: Leave flagged steps out of the files.
     """
 
-    station: Mapping[str, Any] = field(default_factory=dict)
-    output_dir: str = "episodes"
+    station: Mapping[str, Any] = field(default_factory=dict, metadata=nested(FR3StationConfig))
+    output_dir: str = field(default="episodes", metadata=output_path("dir"))
     task: str = ""
     episodes: int = 1
     steps: int = 300
     source: str = "teleop"
-    leader: Mapping[str, Any] = field(default_factory=dict)
-    teleop: Mapping[str, Any] = field(default_factory=dict)
+    leader: Mapping[str, Any] = field(default_factory=dict, metadata=nested(LeaderConfig))
+    teleop: Mapping[str, Any] = field(default_factory=dict, metadata=nested(TeleopConfig))
     fps: float | None = None
     max_age_s: float = 0.1
     drop_stale: bool = True
@@ -110,11 +119,11 @@ class RunPolicyConfig:
         log: Where to write the rollout log as JSON (optional).
     """
 
-    station: Mapping[str, Any] = field(default_factory=dict)
+    station: Mapping[str, Any] = field(default_factory=dict, metadata=nested(FR3StationConfig))
     policy: str = ""
     steps: int = 300
-    runner: Mapping[str, Any] = field(default_factory=dict)
-    log: str | None = None
+    runner: Mapping[str, Any] = field(default_factory=dict, metadata=nested(PolicyRunner))
+    log: str | None = field(default=None, metadata=output_path("file"))
 
     def __post_init__(self) -> None:
         if not self.policy:
@@ -125,27 +134,8 @@ class RunPolicyConfig:
             )
 
 
-def _build(cls: type, values: Mapping[str, Any], what: str) -> Any:
-    from ..training.config import build_config
-
-    if not isinstance(values, Mapping):
-        raise ValueError(f"{what}: expected a mapping, got {type(values).__name__}")
-    data = dict(values)
-    for key, val in list(data.items()):  # YAML lists -> the tuples the dataclasses declare
-        if isinstance(val, list):
-            data[key] = tuple(val)
-    return build_config(cls, data)
-
-
-def _resolve(values: dict[str, Any], config_file: str | Path | None, keys: Sequence[str]) -> None:
-    if config_file is None:
-        return
-    base = Path(config_file).parent
-    for key in keys:
-        value = values.get(key)
-        if isinstance(value, str) and value:
-            path = Path(value).expanduser()
-            values[key] = str(path if path.is_absolute() else base / path)
+#: Path fields of a record / run-policy config, relative to the config file's folder.
+PATH_KEYS = ("output_dir", "policy", "log")
 
 
 def load_config(
@@ -155,14 +145,19 @@ def load_config(
     config_file: str | Path | None = None,
 ) -> Any:
     """A :class:`RecordConfig` / :class:`RunPolicyConfig` from a mapping, ``--set`` overrides
-    applied and relative paths joined onto ``config_file``'s folder."""
-    from ..training.config import apply_overrides
+    applied and relative paths joined onto ``config_file``'s folder.
 
+    Every block is checked here, before anything connects: the station, leader, teleop and
+    runner blocks against their classes' fields (and the classes' own range checks), the
+    output folder and the log file for being writable.
+
+    Raises:
+        ConfigError: naming the dotted field (``station.max_joint_step: expected float, ...``).
+    """
     data = apply_overrides(values, overrides)
-    _resolve(data, config_file, ("output_dir", "policy", "log"))
-    config = _build(cls, data, cls.__name__)
-    _build(FR3StationConfig, config.station, "station")  # refuse a bad station block early
-    return config
+    if config_file is not None:
+        data = resolve_config_paths(data, config_file, PATH_KEYS)
+    return build_config(cls, data, owner=f"{cls.__name__}")
 
 
 class HoldSource:
@@ -186,18 +181,18 @@ def record(config: RecordConfig) -> list[Any]:
     """Record ``config.episodes`` episodes; returns the recorder's episode records."""
     from ..rollout import Recorder
     from .franka import FrankaArm
-    from .teleop import BilateralTeleop, TeleopConfig
+    from .teleop import BilateralTeleop
 
-    station = FR3Station.from_config(_build(FR3StationConfig, config.station, "station"))
+    station = FR3Station.from_config(build_config(FR3StationConfig, config.station, "station"))
     teleop = None
     try:
         source: Any
         if config.source == "teleop":
-            leader_cfg = _build(LeaderConfig, config.leader, "leader")
+            leader_cfg = build_config(LeaderConfig, config.leader, "leader")
             leader = FrankaArm(leader_cfg.host, realtime=leader_cfg.realtime, name="leader")
             leader.connect()
             teleop = BilateralTeleop(
-                leader, station.arm, _build(TeleopConfig, config.teleop, "teleop")
+                leader, station.arm, build_config(TeleopConfig, config.teleop, "teleop")
             )
             source = teleop
         else:
@@ -242,10 +237,9 @@ def run_policy(config: RunPolicyConfig) -> Any:
     """Run the exported policy on the station for ``config.steps`` steps; returns the rollout
     log (written to ``config.log`` as JSON when set)."""
     from ..act import ACTPolicy
-    from ..rollout import PolicyRunner
 
     policy = ACTPolicy.from_pretrained(config.policy)
-    station = FR3Station.from_config(_build(FR3StationConfig, config.station, "station"))
+    station = FR3Station.from_config(build_config(FR3StationConfig, config.station, "station"))
     try:
         runner = PolicyRunner(policy, station, **dict(config.runner))
         log = runner.run(config.steps)

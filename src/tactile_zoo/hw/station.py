@@ -19,6 +19,7 @@ import numpy as np
 
 from ..constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PREFIX
 from ..rollout.station import Observation, StationSpec, timestamp_key
+from ..validation import check_positive_int
 from .device import DeviceError, FrameDevice
 from .franka import FR3_HOME, FR3_Q_MAX, FR3_Q_MIN, GRIPPER_MAX_WIDTH, Arm
 
@@ -76,6 +77,13 @@ class FR3StationConfig:
     fake_arm: bool = False
 
     def __post_init__(self) -> None:
+        for name in ("camera_width", "camera_height", "camera_fps", "digit_fps"):
+            check_positive_int(getattr(self, name), f"FR3StationConfig.{name}")
+        if not 0 <= self.led_intensity <= 15 or self.frame_timeout_s <= 0:
+            raise ValueError(
+                "FR3StationConfig: led_intensity must be in 0..15 and frame_timeout_s positive, "
+                f"got {self.led_intensity} and {self.frame_timeout_s}"
+            )
         if len(self.home) != 7:
             raise ValueError(f"FR3StationConfig.home: expected 7 joint positions, got {self.home}")
         if not self.digits and not self.cameras:

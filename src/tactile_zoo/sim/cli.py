@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config_files import at_least, check_output_path
 from .server import add_arguments as add_server_arguments
 from .server import serve
 from .tasks import STAGES, TASKS
@@ -136,11 +137,13 @@ def cmd_view(args: argparse.Namespace, write: Callable[[str], None]) -> int:
     from .env import SimStation
     from .experts import make_expert
 
+    check_output_path(args.out, "--out", "file")
     station = SimStation(args.task, seed=args.seed, fidelity=args.fidelity)
     expert = make_expert(station)
     obs = station.reset()
     expert.reset(obs)
-    picks = {round(i * (station.task.horizon - 1) / (args.steps - 1)) for i in range(args.steps)}
+    last = station.task.horizon - 1
+    picks = {round(i * last / max(1, args.steps - 1)) for i in range(args.steps)}
     frames = []
     for step in range(station.task.horizon):
         if step in picks:
@@ -163,6 +166,7 @@ def cmd_record(args: argparse.Namespace, write: Callable[[str], None]) -> int:
     from .env import SimStation
     from .experts import make_expert
 
+    check_output_path(args.out, "--out", "dir")
     station = SimStation(
         args.task, seed=args.seed, camera_hw=tuple(args.camera_hw), fidelity=args.fidelity
     )
@@ -187,6 +191,8 @@ def cmd_eval(args: argparse.Namespace, write: Callable[[str], None]) -> int:
     from ..rollout import PolicyRunner
     from .env import SimStation
 
+    if args.json:
+        check_output_path(args.json, "--json", "file")  # before the episodes, not after
     policy = ACTPolicy.from_pretrained(args.policy)
     pre = policy.preprocessor
     cameras = tuple(getattr(pre, "cameras", ()))
@@ -233,27 +239,37 @@ def add_parser(command: Callable[[str, str], argparse.ArgumentParser]) -> None:
 
     view = sub.add_parser("view", help="PNG contact sheet of an expert episode")
     common(view)
-    view.add_argument("--steps", type=int, default=4, help="steps shown (rows)")
+    view.add_argument("--steps", type=at_least(1), default=4, help="steps shown (rows)")
     view.add_argument("--out", default="sim_view.png")
     view.set_defaults(func=lambda a: cmd_view(a, _write))
     record = sub.add_parser("record", help="scripted expert demonstrations as episode files")
     common(record)
-    record.add_argument("--episodes", type=int, required=True)
+    record.add_argument("--episodes", type=at_least(1), required=True)
     record.add_argument("--out", required=True, help="episode folder")
-    record.add_argument("--camera-hw", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
+    record.add_argument(
+        "--camera-hw", type=at_least(1), nargs=2, default=(240, 320), metavar=("H", "W")
+    )
     record.add_argument("--blind", action="store_true", help="record the touch-blind expert")
     record.add_argument(
-        "--max-steps", type=int, default=None, help="cut episodes short (default: the horizon)"
+        "--max-steps",
+        type=at_least(1),
+        default=None,
+        help="cut episodes short (default: the horizon)",
     )
     record.set_defaults(func=lambda a: cmd_record(a, _write))
     ev = sub.add_parser("eval", help="closed-loop evaluation of a policy, stage-wise success")
     common(ev)
     ev.add_argument("--policy", required=True, help="folder of a saved ACTPolicy")
-    ev.add_argument("--episodes", type=int, default=20)
+    ev.add_argument("--episodes", type=at_least(1), default=20)
     ev.add_argument(
-        "--max-steps", type=int, default=None, help="cut episodes short (default: the horizon)"
+        "--max-steps",
+        type=at_least(1),
+        default=None,
+        help="cut episodes short (default: the horizon)",
     )
-    ev.add_argument("--camera-hw", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
+    ev.add_argument(
+        "--camera-hw", type=at_least(1), nargs=2, default=(240, 320), metavar=("H", "W")
+    )
     ev.add_argument("--json", help="write the results to this JSON file")
     ev.set_defaults(func=lambda a: cmd_eval(a, _write))
     serve = sub.add_parser(

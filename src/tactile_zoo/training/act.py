@@ -30,6 +30,7 @@ from torch.utils.data import DataLoader
 
 from ..act import ACTConfig, ACTPolicy
 from ..act.preprocess import PreprocessorConfig
+from ..config_files import build_config
 from ..constants import ACTION_PAD_KEY, WEIGHTS_NAME
 from ..data.dataset import EpisodeDataset
 from ..data.hdf5 import list_episodes, read_episode_info
@@ -37,6 +38,7 @@ from ..data.samplers import EpochSampler
 from ..hub import load_state_dict_strict
 from ..observation import DEFAULT_VISION_BACKBONE, build, refuse_random_frozen
 from ..transforms import for_encoder
+from .config import check_component
 from .distributed import DistContext
 from .task import TrainingTask
 
@@ -102,13 +104,14 @@ class ACTTaskConfig:
                 f"{self.val_samples} and {self.num_background_frames}"
             )
         self.act_config()  # fail on a bad policy override now, not after indexing the data
+        if self.encoder is not None:
+            check_component("encoder", self.encoder, self.encoder_kwargs, "encoder")
+            check_component("fusion", self.fusion, self.fusion_kwargs, "fusion")
 
     def act_config(self) -> ACTConfig:
-        """The :class:`ACTConfig` built from :attr:`policy`."""
-        try:
-            return ACTConfig.from_dict(dict(self.policy))
-        except TypeError as err:
-            raise ValueError(f"policy: {err}") from err
+        """The :class:`ACTConfig` built from :attr:`policy` (every field checked; a misspelt one
+        named as ``policy.<field>`` with the closest known one)."""
+        return build_config(ACTConfig, self.policy, "policy")
 
 
 def split_episodes(

@@ -51,6 +51,7 @@ from ..protocols import TactileEncoder
 from ..registry import create_encoder, create_fusion
 from ..transforms import for_encoder
 from ..validation import check_images, check_tensor
+from .config import check_component
 from .distributed import DistContext, gather_with_grad
 from .task import TrainingTask, episode_sources, weight_decay_groups
 
@@ -462,6 +463,9 @@ class CLIPTaskConfig:
     num_background_frames: int = 50
 
     def __post_init__(self) -> None:
+        check_component("encoder", self.encoder, self.encoder_kwargs, "encoder")
+        if not 0.0 <= self.closed_fraction <= 1.0:
+            raise ValueError(f"closed_fraction must be in [0, 1], got {self.closed_fraction}")
         for name in ("dim", "hidden_dim", "embed_dim", "min_stride", "num_background_frames"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:

@@ -1,4 +1,4 @@
-"""Run settings shared by every task, config files with ``--set`` overrides, and the resume check.
+"""Run settings shared by every task, the split of a training config, and the resume check.
 
 A training config file (``.yaml``/``.yml``/``.json``) is one flat mapping: ``task`` names the
 task, the :class:`RunConfig` fields set the runtime and the task's config fields set the task::
@@ -12,24 +12,24 @@ task, the :class:`RunConfig` fields set the runtime and the task's config fields
     policy: {chunk_size: 120}
 
 ``tactile-zoo train CONFIG --set steps=100 --set policy.chunk_size=60`` overrides dotted keys
-(values parsed as YAML scalars). Unknown keys raise an error that names the closest known one.
+(values parsed as YAML scalars). Every value is checked against its field before anything runs
+(:mod:`tactile_zoo.config_files`): unknown keys name the closest known one, types are coerced
+only where nothing is lost.
 
-Relative paths in a config file (the keys in :data:`PATH_FIELDS`: ``dataset``, ``data``,
-``output_dir``, ``tactile_checkpoint``, ...) are relative to the file's folder, so a config
-works from any working directory (:func:`resolve_config_paths`); ``--set`` values, typed on
-the command line, stay relative to the working directory.
+Relative paths in a config file (the keys in
+:data:`~tactile_zoo.config_files.PATH_FIELDS`: ``dataset``, ``data``, ``output_dir``,
+``tactile_checkpoint``, ...) are relative to the file's folder, so a config works from any
+working directory (:func:`~tactile_zoo.config_files.resolve_config_paths`); ``--set`` values,
+typed on the command line, stay relative to the working directory.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-# Re-exported: the did-you-mean error lives in core so the registry can raise it too.
+from ..config_files import ConfigError, build_config, field_names, output_path
 from ..validation import unknown_field_error
 
 AmpMode = Literal["auto", "off", "bf16", "fp16"]
@@ -80,7 +80,7 @@ class RunConfig:
         wandb_project: Weights & Biases project name (with ``"wandb"`` in ``loggers``).
     """
 
-    output_dir: str
+    output_dir: str = field(metadata=output_path("dir"))
     steps: int = 1000
     batch_size: int | None = None
     grad_accum: int = 1
@@ -143,131 +143,75 @@ class RunConfig:
             raise ValueError(f"RunConfig.loggers: unknown {unknown}; known: tensorboard, wandb")
 
 
-# --------------------------------------------------------------------------- files and overrides
-
-
-def read_mapping_file(path: str | Path, what: str = "training config") -> dict[str, Any]:
-    """Parse ``path`` (``.yaml``, ``.yml`` or ``.json``) and return its top-level mapping."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{what} not found: {path}")
-    text = path.read_text()
-    if path.suffix in (".yaml", ".yml"):
-        import yaml
-
-        values = yaml.safe_load(text)
-    elif path.suffix == ".json":
-        values = json.loads(text)
-    else:
-        raise ValueError(f"{what} must be a .yaml, .yml or .json file, got {path.name}")
-    if not isinstance(values, Mapping):
-        raise ValueError(f"{path}: expected a mapping of {what} keys, got {type(values).__name__}")
-    return dict(values)
-
-
-#: Config keys that hold local paths (dotted: inside a mapping), resolved by
-#: :func:`resolve_config_paths`; ``resume`` only when it is a path rather than true/false.
-PATH_FIELDS = (
-    "dataset",
-    "data",
-    "output_dir",
-    "tactile_checkpoint",
-    "vision_checkpoint",
-    "init",
-    "cache_dir",
-    "resume",
-    "fusion_kwargs.checkpoint",
-)
-
-
-def _against(value: Any, base: Path) -> Any:
-    if isinstance(value, list | tuple):
-        return [_against(v, base) for v in value]
-    if not isinstance(value, str) or not value:  # None, true/false (resume), numbers
-        return value
-    path = Path(value).expanduser()
-    return str(path if path.is_absolute() else base / path)
-
-
-def resolve_config_paths(values: Mapping[str, Any], config_file: str | Path) -> dict[str, Any]:
-    """``values`` read from ``config_file`` with its relative :data:`PATH_FIELDS` joined onto
-    the file's folder (``~`` expanded; absolute paths unchanged).
-
-    The folder is taken as written (``run.yaml`` -> ``.``, so ``data/x`` stays ``data/x``):
-    a config in the working directory reads exactly as before.
-    """
-    base = Path(config_file).parent
-    out = json.loads(json.dumps(values))  # a deep copy of plain data
-    for key in PATH_FIELDS:
-        *parents, leaf = key.split(".")
-        node = out
-        for part in parents:
-            node = node.get(part) if isinstance(node, dict) else None
-        if isinstance(node, dict) and leaf in node:
-            node[leaf] = _against(node[leaf], base)
-    return out
-
-
-def apply_overrides(values: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
-    """``values`` with each ``"dotted.key=value"`` of ``overrides`` set (value parsed as YAML)."""
-    import yaml
-
-    out = json.loads(json.dumps(values))  # a deep copy of plain data
-    for item in overrides:
-        key, sep, text = item.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"--set expects key=value, got {item!r}")
-        parts = key.strip().split(".")
-        node = out
-        for part in parts[:-1]:
-            child = node.setdefault(part, {})
-            if not isinstance(child, dict):
-                raise ValueError(f"--set {key}: {part!r} is not a mapping (it is {child!r})")
-            node = child
-        node[parts[-1]] = yaml.safe_load(text)
-    return out
-
-
-def field_names(cls: type) -> list[str]:
-    return [f.name for f in dataclasses.fields(cls)]
-
-
-def build_config(cls: type[ConfigT], values: Mapping[str, Any]) -> ConfigT:
-    """``cls(**values)`` after refusing unknown keys with a did-you-mean message."""
-    unknown = set(values) - set(field_names(cls))
-    if unknown:
-        raise unknown_field_error(cls.__name__, unknown, field_names(cls))
-    return cls(**dict(values))
-
-
 def split_config(
     values: Mapping[str, Any], task_config_cls: type[ConfigT]
 ) -> tuple[RunConfig, ConfigT]:
-    """A flat config mapping (without ``task``) -> ``(RunConfig, task config)``."""
+    """A flat config mapping (without ``task``) -> ``(RunConfig, task config)``, both built by
+    :func:`~tactile_zoo.config_files.build_config` (every value checked against its field).
+
+    Raises:
+        ConfigError: an unknown key (with the closest known one), a missing required one, a
+            value of the wrong type or out of range, an ``output_dir`` that is a file.
+    """
     run_fields, task_fields = set(field_names(RunConfig)), set(field_names(task_config_cls))
     clash = run_fields & task_fields
     if clash:  # a programming error in a task config, caught by the tests
         raise TypeError(f"{task_config_cls.__name__} redefines runtime fields {sorted(clash)}")
     unknown = set(values) - run_fields - task_fields
     if unknown:
-        raise unknown_field_error(
+        err = unknown_field_error(
             f"training config ({task_config_cls.__name__} + RunConfig)",
             unknown,
             run_fields | task_fields,
         )
-    run = RunConfig(**{k: v for k, v in values.items() if k in run_fields})
-    task = task_config_cls(**{k: v for k, v in values.items() if k in task_fields})
+        raise ConfigError(str(err), field=sorted(unknown)[0])
+    run = build_config(RunConfig, {k: v for k, v in values.items() if k in run_fields})
+    task = build_config(task_config_cls, {k: v for k, v in values.items() if k in task_fields})
     return run, task
 
 
+def check_component(
+    kind: Literal["encoder", "fusion"], name: str, kwargs: Mapping[str, Any], where: str
+) -> None:
+    """Refuse an unknown component ``name`` (field ``where``) or a misspelt key of its
+    ``kwargs`` (field ``<where>_kwargs``) when the config is built, not when the model is.
+
+    Keys are checked against the builder's arguments (when the registry can tell them) and the
+    options of ``create_encoder`` / ``create_fusion``; their values are the builder's to check.
+    """
+    import inspect
+
+    from .. import registry
+
+    table = registry.ENCODERS if kind == "encoder" else registry.FUSIONS
+    try:
+        entry = table.get(name)
+    except KeyError as err:
+        raise ConfigError(f"{where}: {err.args[0] if err.args else err}", field=where) from None
+    known = entry.arguments()
+    if known is None:
+        return
+    # create_encoder's own options; create_fusion takes only ``checkpoint`` beside the builder's.
+    options = (
+        [
+            p.name
+            for p in inspect.signature(registry.create_encoder).parameters.values()
+            if p.kind is p.KEYWORD_ONLY
+        ]
+        if kind == "encoder"
+        else ["checkpoint"]
+    )
+    allowed = set(known) | set(options)
+    unknown = set(kwargs) - allowed
+    if unknown:
+        field_name = f"{where}_kwargs"
+        message = unknown_field_error(
+            f"{field_name} ({kind} {name!r})", unknown, allowed, prefix=f"{field_name}."
+        )
+        raise ConfigError(str(message), field=f"{field_name}.{sorted(unknown)[0]}")
+
+
 # --------------------------------------------------------------------------- resume check
-
-
-def to_plain(value: Any) -> Any:
-    """Dataclasses, tuples and paths as JSON data, so saved and current settings compare."""
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        value = dataclasses.asdict(value)
-    return json.loads(json.dumps(value, default=str))
 
 
 def check_same_settings(

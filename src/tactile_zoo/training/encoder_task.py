@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..config_files import build_config
 from ..constants import TACTILE_PREFIX
 from ..data.dataset import EpisodeDataset
 from ..data.episode import Episode
@@ -39,7 +40,7 @@ from ..data.samplers import GripperGatedSampler
 from ..hub import PretrainedMixin
 from ..protocols import ColorOrder
 from ..transforms import TactilePipeline
-from .config import build_config
+from .config import check_component
 from .distributed import DistContext
 from .task import TrainingTask, episode_sources, weight_decay_groups
 
@@ -201,8 +202,10 @@ class EncoderPretrainTask(TrainingTask):
                 f"task {self.name!r} pretrains encoders {list(self.encoders)}, got "
                 f"encoder={config.encoder!r}"
             )
-        # Fail on a misspelt objective field now, not after the data has been indexed.
+        # Fail on a misspelt objective field or encoder argument now, not after the data has
+        # been indexed.
         self.objective_config()
+        check_component("encoder", self.encoder_name, config.encoder_kwargs, "encoder")
         self.data: EpisodeDataset | None = None
 
     @property
@@ -211,7 +214,7 @@ class EncoderPretrainTask(TrainingTask):
 
     def objective_config(self) -> Any:
         """The objective's config dataclass built from ``config.objective``."""
-        return build_config(self.objective_config_class, self.config.objective)
+        return build_config(self.objective_config_class, self.config.objective, "objective")
 
     @abc.abstractmethod
     def build_objective(self) -> PretrainObjective:

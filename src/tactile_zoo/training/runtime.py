@@ -40,6 +40,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
+from ..config_files import to_plain
 from ..constants import EXPORT_DIR, METRICS_FILE, RUN_CONFIG_FILE
 from ..data.samplers import ShardedBatchSampler
 from . import distributed
@@ -52,7 +53,7 @@ from .checkpoint import (
     set_rng_state,
     truncate_metrics,
 )
-from .config import RunConfig, check_same_settings, to_plain
+from .config import RunConfig, check_same_settings
 from .speed import build_adamw, compile_model, folded_frozen_batchnorm, to_channels_last
 from .task import TrainingTask
 

@@ -1,0 +1,186 @@
+"""tactile_zoo.config_files: the one validation pass of every config (types, nesting, paths)."""
+
+from __future__ import annotations
+
+import pickle
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from tactile_zoo.config_files import (
+    ConfigError,
+    apply_overrides,
+    build_config,
+    check_output_path,
+    check_value,
+    nested,
+    output_path,
+    read_mapping_file,
+)
+
+
+@pytest.mark.parametrize(
+    ("value", "tp", "expected"),
+    [
+        (1, float, 1.0),
+        (2.0, int, 2),
+        ([1, 2], tuple[float, ...], (1.0, 2.0)),
+        ((1, 2, 3), list[int], [1, 2, 3]),
+        ("runs/a", Path, Path("runs/a")),
+        (None, float | None, None),
+        (True, bool | str, True),
+        ("ckpt", bool | str, "ckpt"),
+        ([0, 2], int | list[int], [0, 2]),
+        ({"front": [3, 24, 32]}, dict[str, tuple[int, int, int]], {"front": (3, 24, 32)}),
+        ("bf16", Literal["auto", "bf16"], "bf16"),
+        ({"k": object}, dict[str, Any], {"k": object}),
+    ],
+)
+def test_lossless_values_are_accepted_and_coerced(value: Any, tp: Any, expected: Any) -> None:
+    out = check_value(value, tp, "x")
+    assert out == expected and type(out) is type(expected)
+
+
+@pytest.mark.parametrize(
+    ("value", "tp", "message"),
+    [
+        ("0.05", float, r"^station\.step: expected float, got '0\.05' \(a str\); a quoted string"),
+        ("1e-3", float, "YAML reads 1e-3 as a string"),
+        (1.5, int, r"expected int, got 1\.5"),
+        (float("nan"), int, "expected int"),
+        (True, int, r"expected int, got True \(a bool\)"),
+        (True, float, "expected float"),
+        ("no", bool, r"expected bool, got 'no'.*write true or false without quotes"),
+        (1, bool, "expected bool"),
+        ("none", float | None, r"expected float or null.*null or ~"),
+        ("many", int, "expected int, got 'many'"),
+        ([1, 2], tuple[int, int, int], r"expected 3 values"),
+        ("abc", list[str], r"expected list\[str\]"),
+        (["a", 1], list[str], r"^station\.step\[1\]: expected str, got 1"),
+        ("bf15", Literal["auto", "bf16"], "expected one of 'auto', 'bf16', got 'bf15'"),
+        (1234, str, "expected str, got 1234"),
+        ({"front": "x"}, dict[str, int], r"^station\.step\.front: expected int"),
+    ],
+)
+def test_lossy_or_wrong_values_are_named_errors(value: Any, tp: Any, message: str) -> None:
+    with pytest.raises(ConfigError, match=message) as info:
+        check_value(value, tp, "station.step")
+    assert info.value.field.startswith("station.step")
+
+
+@given(st.integers(min_value=-(2**53), max_value=2**53))
+def test_an_int_is_a_float_and_an_integral_float_an_int(i: int) -> None:
+    assert check_value(i, float, "x") == float(i)
+    assert check_value(float(i), int, "x") == i
+
+
+@given(st.floats(allow_nan=False, allow_infinity=False).filter(lambda f: not f.is_integer()))
+def test_a_float_with_a_fraction_is_never_an_int(f: float) -> None:
+    with pytest.raises(ConfigError, match="expected int"):
+        check_value(f, int, "x")
+
+
+@given(st.text())
+def test_no_string_is_a_number_or_a_bool(text: str) -> None:
+    for tp in (float, int, bool):
+        with pytest.raises(ConfigError):
+            check_value(text, tp, "x")
+
+
+@dataclass
+class _Inner:
+    """A nested config with a range check."""
+
+    size: int = 1
+
+    def __post_init__(self) -> None:
+        if self.size <= 0:
+            raise ValueError(f"_Inner.size must be positive, got {self.size}")
+
+
+def _runner(*, deadline_s: float | None = None, misses: int = 3) -> None:
+    """A callable schema: its keyword-only parameters are the block's fields."""
+
+
+@dataclass
+class _Outer:
+    """A config with a required field, a nested dataclass and schema'd mappings."""
+
+    name: str
+    inner: _Inner = field(default_factory=_Inner)
+    block: dict[str, Any] = field(default_factory=dict, metadata=nested(_Inner))
+    runner: dict[str, Any] = field(default_factory=dict, metadata=nested(_runner))
+    out: str = field(default="", metadata=output_path("dir"))
+
+
+def test_build_config_checks_nested_fields_with_dotted_names(tmp_path: Path) -> None:
+    built = build_config(_Outer, {"name": "a", "inner": {"size": 2.0}, "block": {"size": 3}})
+    assert built.inner == _Inner(2) and built.block == {"size": 3}
+    with pytest.raises(ConfigError, match=r"'inner\.sizee' \(did you mean 'inner\.size'\?\)"):
+        build_config(_Outer, {"name": "a", "inner": {"sizee": 2}})
+    with pytest.raises(ConfigError, match=r"'cfg\.block\.sise' \(did you mean 'cfg\.block\.size"):
+        build_config(_Outer, {"name": "a", "block": {"sise": 2}}, "cfg")
+    with pytest.raises(ConfigError, match=r"^block\.size: expected int, got '3'"):
+        build_config(_Outer, {"name": "a", "block": {"size": "3"}})
+    with pytest.raises(ConfigError, match=r"^block\.size must be positive, got 0"):
+        build_config(_Outer, {"name": "a", "block": {"size": 0}})  # its range check, now
+    with pytest.raises(ConfigError, match=r"^inner\.size must be positive"):
+        build_config(_Outer, {"name": "a", "inner": {"size": -1}})
+    with pytest.raises(ConfigError, match=r"'runner\.bogus'.*known: runner\.deadline_s"):
+        build_config(_Outer, {"name": "a", "runner": {"bogus": 1}})
+    with pytest.raises(ConfigError, match=r"^runner\.misses: expected int, got '3'"):
+        build_config(_Outer, {"name": "a", "runner": {"misses": "3"}})
+    with pytest.raises(ConfigError, match=r"^name: required, but missing") as info:
+        build_config(_Outer, {})
+    assert info.value.field == "name"
+    with pytest.raises(ConfigError, match=r"^inner: expected a mapping of _Inner fields"):
+        build_config(_Outer, {"name": "a", "inner": 3})
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ConfigError, match=r"^out: .* is an existing file, not a folder"):
+        build_config(_Outer, {"name": "a", "out": str(tmp_path / "f")})
+
+
+def test_output_paths_that_cannot_be_written_are_refused(tmp_path: Path) -> None:
+    (tmp_path / "f").write_text("x")
+    check_output_path(tmp_path / "new" / "deeper", "out", "dir")  # created later: fine
+    check_output_path(tmp_path / "new" / "log.json", "log", "file")
+    with pytest.raises(ConfigError, match=r"^out: .*/f' is an existing file, not a folder"):
+        check_output_path(tmp_path / "f", "out", "dir")
+    with pytest.raises(ConfigError, match=r"^log: cannot create .* is a file"):
+        check_output_path(tmp_path / "f" / "log.json", "log", "file")
+    with pytest.raises(ConfigError, match=r"^log: .* is an existing folder, not a file"):
+        check_output_path(tmp_path, "log", "file")
+    assert not (tmp_path / "new").exists()
+
+
+def test_invalid_yaml_and_json_are_one_line_errors_with_the_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("task: act\nsteps: [1, 2\noutput_dir: x\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml:3:\d+: invalid YAML: ") as info:
+        read_mapping_file(bad)
+    assert "\n" not in str(info.value)
+    (tmp_path / "bad.json").write_text('{"task": "act",\n "steps": }')
+    with pytest.raises(ConfigError, match=r"bad\.json:2:\d+: invalid JSON"):
+        read_mapping_file(tmp_path / "bad.json")
+    (tmp_path / "list.yaml").write_text("- 1\n")
+    with pytest.raises(ConfigError, match="expected a mapping"):
+        read_mapping_file(tmp_path / "list.yaml")
+    with pytest.raises(ConfigError, match="not found"):
+        read_mapping_file(tmp_path / "none.yaml")
+
+
+def test_overrides_with_bad_yaml_name_the_key() -> None:
+    with pytest.raises(ConfigError, match=r"^policy\.lr: --set value"):
+        apply_overrides({}, ["policy.lr=[1"])
+    with pytest.raises(ConfigError, match="key=value"):
+        apply_overrides({}, ["steps"])
+
+
+def test_a_config_error_survives_pickling() -> None:
+    # Errors cross process boundaries (DataLoader workers, spawned children).
+    err = pickle.loads(pickle.dumps(ConfigError("steps: expected int", field="steps")))
+    assert isinstance(err, ConfigError) and str(err) == "steps: expected int"
