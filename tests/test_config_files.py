@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tactile_zoo.config_files import (
@@ -58,6 +58,7 @@ def test_lossless_values_are_accepted_and_coerced(value: Any, tp: Any, expected:
         (1, bool, "expected bool"),
         ("none", float | None, r"expected float or null.*null or ~"),
         ("many", int, "expected int, got 'many'"),
+        (float("nan"), float | None, "expected a number, got nan"),
         ([1, 2], tuple[int, int, int], r"expected 3 values"),
         ("abc", list[str], r"expected list\[str\]"),
         (["a", 1], list[str], r"^station\.step\[1\]: expected str, got 1"),
@@ -154,6 +155,8 @@ def test_output_paths_that_cannot_be_written_are_refused(tmp_path: Path) -> None
         check_output_path(tmp_path / "f" / "log.json", "log", "file")
     with pytest.raises(ConfigError, match=r"^log: .* is an existing folder, not a file"):
         check_output_path(tmp_path, "log", "file")
+    with pytest.raises(ConfigError, match="NUL"):
+        check_output_path("runs/a\x00b", "out", "dir")
     assert not (tmp_path / "new").exists()
 
 
@@ -184,3 +187,73 @@ def test_a_config_error_survives_pickling() -> None:
     # Errors cross process boundaries (DataLoader workers, spawned children).
     err = pickle.loads(pickle.dumps(ConfigError("steps: expected int", field="steps")))
     assert isinstance(err, ConfigError) and str(err) == "steps: expected int"
+
+
+# --------------------------------------------------------------------------- every shipped config
+
+#: Scalars and containers a YAML file or a --set value can hold (NaN and inf included).
+_YAML_VALUES = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(min_value=-(10**6), max_value=10**6)
+    | st.floats()
+    | st.text(max_size=6),
+    lambda inner: (
+        st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner, max_size=2)
+    ),
+    max_leaves=5,
+)
+
+
+def _shipped_configs() -> list[tuple[type, dict[str, Any]]]:
+    """Every config class a config file fills, with the least it needs to build."""
+    from tactile_zoo.act import ACTConfig
+    from tactile_zoo.hw.commands import LeaderConfig, RecordConfig, RunPolicyConfig
+    from tactile_zoo.hw.station import FR3StationConfig
+    from tactile_zoo.hw.teleop import TeleopConfig
+    from tactile_zoo.training.act import ACTTaskConfig
+    from tactile_zoo.training.clip import CLIPTaskConfig
+    from tactile_zoo.training.config import RunConfig
+    from tactile_zoo.training.dino import DINOObjectiveConfig
+    from tactile_zoo.training.encoder_task import EncoderPretrainConfig
+    from tactile_zoo.training.sarl import SARLObjectiveConfig
+    from tactile_zoo.training.unit import UniTObjectiveConfig
+
+    return [
+        (RunConfig, {"output_dir": "out"}),
+        (ACTTaskConfig, {"dataset": "d"}),
+        (CLIPTaskConfig, {}),
+        (EncoderPretrainConfig, {}),
+        (SARLObjectiveConfig, {}),
+        (UniTObjectiveConfig, {}),
+        (DINOObjectiveConfig, {}),
+        (ACTConfig, {}),
+        (FR3StationConfig, {"fake_sensors": True}),
+        (TeleopConfig, {}),
+        (LeaderConfig, {}),
+        (RecordConfig, {"station": {"fake_sensors": True}}),
+        (RunPolicyConfig, {"policy": "p", "station": {"fake_sensors": True}}),
+    ]
+
+
+@settings(max_examples=100)
+@given(data=st.data())
+def test_any_value_in_any_field_builds_a_config_of_the_declared_types_or_is_a_config_error(
+    data: st.DataObject,
+) -> None:
+    # The pass is complete when nothing but a ConfigError escapes it (no TypeError from a
+    # comparison in __post_init__, no ValueError from a path with a NUL byte) and what it
+    # accepts has its fields' types: a later stage never meets a string where a float belongs.
+    import dataclasses
+    import typing
+
+    cls, base = data.draw(st.sampled_from(_shipped_configs()), label="class")
+    name = data.draw(st.sampled_from([f.name for f in dataclasses.fields(cls) if f.init]))
+    value = data.draw(_YAML_VALUES, label="value")
+    try:
+        built = build_config(cls, {**base, name: value})
+    except ConfigError:
+        return
+    hints = typing.get_type_hints(cls)
+    got = getattr(built, name)
+    assert repr(check_value(got, hints[name], name)) == repr(got)

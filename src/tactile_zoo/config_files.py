@@ -49,6 +49,7 @@ class ConfigError(ValueError):
     def __init__(self, message: str, field: str = "") -> None:
         super().__init__(message)
         self.field = field
+        self.mismatch = False
 
 
 def _error(where: str, message: str) -> ConfigError:
@@ -208,6 +209,8 @@ def check_output_path(
     """Refuse an output folder (``kind="dir"``) or file that cannot be written: an existing
     file (folder) in its place, a file among its parents, or a parent folder that is not
     writable. Nothing is created."""
+    if "\x00" in str(path):
+        raise _error(where, f"{str(path)!r} holds a NUL character, which no path may")
     p = Path(path).expanduser()
     if kind == "dir" and p.exists() and not p.is_dir():
         raise _error(where, f"{str(path)!r} is an existing file, not a folder")
@@ -282,7 +285,9 @@ def _show(value: Any) -> str:
 
 
 def _mismatch(value: Any, tp: Any, where: str) -> ConfigError:
-    return _error(where, f"expected {type_name(tp)}, got {_show(value)}")
+    err = _error(where, f"expected {type_name(tp)}, got {_show(value)}")
+    err.mismatch = True  # the value is not of the type at all (a union tries the next one)
+    return err
 
 
 def _check_union(value: Any, args: tuple[Any, ...], tp: Any, where: str) -> Any:
@@ -295,8 +300,10 @@ def _check_union(value: Any, args: tuple[Any, ...], tp: Any, where: str) -> Any:
         try:
             return check_value(value, arg, where)
         except ConfigError as err:
-            if err.field != where and deeper is None:
-                deeper = err  # a nested field's error says more than "expected A or B"
+            # A nested field's error, or a value of the right type refused (nan), says more
+            # than "expected A or B".
+            if (err.field != where or not err.mismatch) and deeper is None:
+                deeper = err
     raise deeper if deeper is not None else _mismatch(value, tp, where)
 
 
@@ -334,7 +341,7 @@ def _check_items(value: Any, origin: Any, args: tuple[Any, ...], tp: Any, where:
 def check_value(value: Any, tp: Any, where: str) -> Any:
     """``value`` checked against the annotation ``tp`` (``where`` names it in errors), coerced
     only where no information is lost: int -> float, list <-> tuple, integral float -> int,
-    a mapping -> a nested dataclass (:func:`build_config`), str -> Path.
+    a mapping -> a nested dataclass (:func:`build_config`), str -> Path. A float is never NaN.
 
     Raises:
         ConfigError: naming ``where``, the expected type and the value.
@@ -364,6 +371,8 @@ def check_value(value: Any, tp: Any, where: str) -> Any:
         raise _mismatch(value, tp, where)
     if tp is float:
         if isinstance(value, int | float) and not isinstance(value, bool):
+            if math.isnan(value):  # no setting means "not a number"; inf may (a timeout)
+                raise _error(where, "expected a number, got nan")
             return float(value)
         raise _mismatch(value, tp, where)
     if tp is str:
