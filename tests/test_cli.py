@@ -198,6 +198,8 @@ BAD_CONFIGS: list[tuple[str, dict[str, object] | str, str]] = [
     ("record", {"output_dir": "a_file"}, "output_dir: "),
     ("record", {"episodes": "ten"}, "episodes: expected int, got 'ten'"),
     ("record", {"episodes": 0}, "episodes must be a positive integer"),
+    ("record", {"fps": -30}, "fps must be positive"),
+    ("record", {"max_age_s": 0}, "max_age_s must be positive"),
     ("record", {"teleop.feedback_gain": 3.0}, "teleop.feedback_gain: G_h must be in"),
     ("record", {"teleop.kp": "stiff"}, "teleop.kp: expected tuple"),
     ("record", {"leader.realtime": "yes"}, "leader.realtime: expected bool"),

@@ -172,6 +172,9 @@ def test_invalid_yaml_and_json_are_one_line_errors_with_the_line(tmp_path: Path)
     (tmp_path / "list.yaml").write_text("- 1\n")
     with pytest.raises(ConfigError, match="expected a mapping"):
         read_mapping_file(tmp_path / "list.yaml")
+    (tmp_path / "binary.yaml").write_bytes(b"steps: \xff\xfe\n")
+    with pytest.raises(ConfigError, match=r"binary\.yaml: not a UTF-8 text file"):
+        read_mapping_file(tmp_path / "binary.yaml")
     with pytest.raises(ConfigError, match="not found"):
         read_mapping_file(tmp_path / "none.yaml")
 

@@ -97,7 +97,12 @@ def read_mapping_file(path: str | Path, what: str = "training config") -> dict[s
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{what} not found: {path}")
-    text = path.read_text()
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(
+            f"{path}: not a UTF-8 text file ({err.reason} at byte {err.start})"
+        ) from None
     if path.suffix in (".yaml", ".yml"):
         import yaml
 

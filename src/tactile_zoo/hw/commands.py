@@ -105,6 +105,10 @@ class RecordConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"record config: {name} must be a positive integer, got {value!r}")
+        if self.fps is not None and not self.fps > 0:
+            raise ValueError(f"record config: fps must be positive (or null), got {self.fps}")
+        if not self.max_age_s > 0:
+            raise ValueError(f"record config: max_age_s must be positive, got {self.max_age_s}")
 
 
 @dataclass(frozen=True)
