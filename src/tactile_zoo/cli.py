@@ -207,9 +207,14 @@ def _resume_hint(args: argparse.Namespace, values: dict[str, object]) -> str:
 def cmd_train(args: argparse.Namespace) -> int:
     from .training.config import read_mapping_file, resolve_config_paths
 
+    from .training.checkpoint import CheckpointWriteError
+
     values = resolve_config_paths(read_mapping_file(args.config), args.config)
     try:
         result = train_from_config(values, args.set or ())
+    except CheckpointWriteError as err:  # a full disk: the previous checkpoint is intact
+        sys.stderr.write(f"tactile-zoo: error: {err}\n")
+        return 1
     except KeyboardInterrupt:
         # The runtime has written a checkpoint of the last completed step (one process).
         if os.environ.get("RANK", "0") == "0":

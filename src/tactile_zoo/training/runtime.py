@@ -18,8 +18,12 @@ What it guarantees for every task:
   device (else foreach), channels-last weights (``RunConfig.channels_last``), frozen BatchNorms
   folded into their convolutions while training (``RunConfig.fold_frozen_bn``), and the opt-in
   ``torch.compile`` (``RunConfig.compile``).
-- **Loud failures**: a non-finite loss stops the run naming the step; Ctrl-C in a one-process
-  run writes a checkpoint of the last completed step and logs how to resume.
+- **Loud failures**: a non-finite loss stops the run naming the step; Ctrl-C, SIGTERM or SIGHUP
+  in a one-process run writes a checkpoint of the last completed step (unless it is already
+  saved) and logs how to resume.
+- **No kill strands a run** (:mod:`.checkpoint`): checkpoints and the final export appear only
+  complete; resume takes the newest complete checkpoint, and a run killed during its final
+  export writes the export when it runs again.
 """
 
 from __future__ import annotations
@@ -40,17 +44,25 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
-from ..constants import EXPORT_DIR, METRICS_FILE, RUN_CONFIG_FILE
+from ..constants import CHECKPOINT_MODEL_DIR, EXPORT_DIR, METRICS_FILE, RUN_CONFIG_FILE
 from ..data.samplers import ShardedBatchSampler
+from ..hub import CheckpointFormatError
+from ..signals import terminate_as_interrupt
 from . import distributed
 from .checkpoint import (
+    TrainingStateError,
+    atomic_write_text,
+    export_complete,
     latest_checkpoint,
     load_checkpoint,
+    previous_checkpoint,
+    resume_checkpoint,
     rng_state,
     save_checkpoint,
     seed_everything,
     set_rng_state,
     truncate_metrics,
+    write_export,
 )
 from .config import RunConfig, check_same_settings, to_plain
 from .speed import build_adamw, compile_model, folded_frozen_batchnorm, to_channels_last
@@ -230,7 +242,7 @@ def _to_device(value: Any, device: torch.device) -> Any:
 def _resume_source(run: RunConfig, output_dir: Path) -> Path | None:
     if isinstance(run.resume, str):
         return Path(run.resume)
-    latest = latest_checkpoint(output_dir)
+    latest = resume_checkpoint(output_dir) if run.resume else latest_checkpoint(output_dir)
     if latest is not None and not run.resume:
         raise ValueError(
             f"{output_dir} already holds checkpoints (latest {latest.name}); set resume: true to "
@@ -250,14 +262,17 @@ def fit(task: TrainingTask, run: RunConfig) -> FitResult:
         raise TypeError(f"task must be a TrainingTask, got {type(task).__name__}")
     if not isinstance(run, RunConfig):
         raise TypeError(f"run must be a RunConfig, got {type(run).__name__}")
-    ctx = distributed.setup(run.device)
-    try:
-        # Holds what _fit changes on the task only while it trains (the live BatchNorm fold).
-        with contextlib.ExitStack() as while_training:
-            return _fit(task, run, ctx, while_training)
-    finally:
-        task.close()
-        ctx.close()
+    # SIGTERM / SIGHUP take the Ctrl-C path (the resume checkpoint) for library callers too;
+    # inside tactile-zoo's CLI this nests in the block every command already runs in.
+    with terminate_as_interrupt():
+        ctx = distributed.setup(run.device)
+        try:
+            # Holds what _fit changes on the task only while it trains (the live BatchNorm fold).
+            with contextlib.ExitStack() as while_training:
+                return _fit(task, run, ctx, while_training)
+        finally:
+            task.close()
+            ctx.close()
 
 
 def _fit(
@@ -275,6 +290,7 @@ def _fit(
             f"({ctx.world_size} * {run.grad_accum} = {shards})"
         )
     resume_from = _resume_source(run, output_dir)
+    export_dir = output_dir / EXPORT_DIR
     settings = {"task": task.name, "run": to_plain(run), "config": to_plain(task.config)}
     allowed = RunConfig.RESUMABLE + task.resumable_fields
     state = None
@@ -287,7 +303,7 @@ def _fit(
                 f"{resume_from} was written by {state['world_size']} processes, this run has "
                 f"{ctx.world_size}; resume with the same number for an exact resume"
             )
-        if int(state["step"]) >= run.steps:
+        if int(state["step"]) >= run.steps and export_complete(export_dir):
             raise ValueError(
                 f"{resume_from} is at step {state['step']} and steps={run.steps}: nothing left "
                 "to train (raise steps to continue)"
@@ -310,13 +326,27 @@ def _fit(
     start = 0
     if state is not None:
         assert resume_from is not None
-        task.load_training_state(state["task"], resume_from / "model")
+        try:
+            task.load_training_state(state["task"], resume_from / CHECKPOINT_MODEL_DIR)
+        except (CheckpointFormatError, FileNotFoundError) as err:
+            raise TrainingStateError(
+                f"the model of checkpoint {resume_from} cannot be loaded: {err}",
+                resume_from,
+                previous_checkpoint(resume_from),
+            ) from err
         optimizer.load_state_dict(state["optimizer"])
         scaler.load_state_dict(state["scaler"])
         set_rng_state(state["rng"][ctx.rank], ctx.device)
-        start = int(state["step"])
+        start = min(int(state["step"]), run.steps)
         if ctx.is_main:
             logger.info("resumed from %s at step %d", resume_from, start)
+            if start == run.steps:
+                logger.warning(
+                    "%s is the final step %d but the run has no complete export (killed while "
+                    "exporting); writing the export",
+                    resume_from,
+                    start,
+                )
 
     model: torch.nn.Module = task
     if ctx.enabled:
@@ -347,7 +377,7 @@ def _fit(
     sinks = None
     if ctx.is_main:
         output_dir.mkdir(parents=True, exist_ok=True)
-        (output_dir / RUN_CONFIG_FILE).write_text(json.dumps(settings, indent=2) + "\n")
+        atomic_write_text(output_dir / RUN_CONFIG_FILE, json.dumps(settings, indent=2) + "\n")
         truncate_metrics(output_dir, start)
         sinks = _Sinks(run, output_dir, settings)
         logger.info(
@@ -397,6 +427,8 @@ def _fit(
         if sinks is not None:
             sinks.write(rows)
 
+    saved = [start if resume_from is not None else -1]  # the step whose checkpoint exists
+
     def checkpoint(step: int) -> None:
         flush()
         rng = ctx.all_gather_object(rng_state(ctx.device))
@@ -411,6 +443,7 @@ def _fit(
                 "settings": json.dumps(settings),
             }
             save_checkpoint(output_dir, step, payload, task.export, keep=run.keep_checkpoints)
+        saved[0] = step
         ctx.barrier()
 
     progress = tqdm(
@@ -487,7 +520,8 @@ def _fit(
                 checkpoint(completed)
     except KeyboardInterrupt:
         progress.close()
-        if not ctx.enabled and run.checkpoint_every and completed > start:
+        # Not when the last step is already saved: re-writing it gains nothing.
+        if not ctx.enabled and run.checkpoint_every and completed > start and saved[0] != completed:
             pending[:] = [p for p in pending if p[0] <= completed]
             checkpoint(completed)
         logger.error(
@@ -502,10 +536,8 @@ def _fit(
         if sinks is not None:
             sinks.close()
 
-    export_dir = output_dir / EXPORT_DIR
     if ctx.is_main:
-        export_dir.mkdir(parents=True, exist_ok=True)
-        task.export(export_dir)
+        write_export(export_dir, task.export)
         logger.info("exported %s to %s", task.name, export_dir)
     ctx.barrier()
     return FitResult(
