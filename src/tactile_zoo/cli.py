@@ -205,9 +205,8 @@ def _resume_hint(args: argparse.Namespace, values: dict[str, object]) -> str:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from .training.config import read_mapping_file, resolve_config_paths
-
     from .training.checkpoint import CheckpointWriteError
+    from .training.config import read_mapping_file, resolve_config_paths
 
     values = resolve_config_paths(read_mapping_file(args.config), args.config)
     try:

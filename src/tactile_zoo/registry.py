@@ -43,6 +43,7 @@ from .hub import (
     set_config_builder,
     to_jsonable,
 )
+from .hub.config_check import check_fields
 from .protocols import Fusion, TactileEncoder, check_encoder, check_fusion
 from .validation import unknown_field_error
 
@@ -110,19 +111,25 @@ class Entry:
         annotates its ``config`` argument with (``def resnet18(**overrides) -> ResNetEncoder``
         and ``ResNetEncoder.__init__(config: ResNetConfig | None)`` give ``ResNetConfig``).
         """
-        config = self.config
-        if config is None:
+        if self.config is None:
             params = list(inspect.signature(self.builder).parameters.values())
             if not any(p.kind is p.VAR_KEYWORD for p in params):
                 return [
                     p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
                 ]
-            try:
-                built = typing.get_type_hints(self.builder).get("return")
-            except (NameError, TypeError):  # an annotation that cannot be resolved at runtime
-                return None
-            config = _dataclass_hint(built, "config") if isinstance(built, type) else None
+        config = self.config_class()
         return [f.name for f in dataclasses.fields(config)] if config is not None else None
+
+    def config_class(self) -> type | None:
+        """The dataclass whose fields are the builder's keyword arguments (see
+        :meth:`arguments`), or ``None``."""
+        if self.config is not None:
+            return self.config
+        try:
+            built = typing.get_type_hints(self.builder).get("return")
+        except (NameError, TypeError):  # an annotation that cannot be resolved at runtime
+            return None
+        return _dataclass_hint(built, "config") if isinstance(built, type) else None
 
 
 class Registry:
@@ -420,6 +427,7 @@ def from_pretrained(
     revision: str | None = None,
     strict: bool = True,
     cache_dir: str | Path | None = None,
+    allow_non_finite: bool = False,
 ) -> nn.Module:
     """Build the component described by a saved ``config.json`` and load its weights.
 
@@ -429,19 +437,46 @@ def from_pretrained(
         revision: Hub revision (branch, tag or commit sha) to pin; ignored for local paths.
         strict: Refuse missing, unexpected or mis-shaped keys (default).
         cache_dir: Hugging Face cache folder (default: the standard one).
+        allow_non_finite: Load weights that hold NaN/inf (refused by default).
 
     Raises:
         FileNotFoundError: no such folder, file or hub file.
-        CheckpointFormatError: malformed config, unknown kind or a refused class path.
+        CheckpointFormatError: malformed config (a field named with its expected type), unknown
+            kind, a refused class path, a damaged ``model.safetensors`` or NaN/inf weights.
         CheckpointMismatchError: ``strict`` and the weights do not match.
     """
     return load_pretrained(
-        path_or_id, build_from_config, revision=revision, strict=strict, cache_dir=cache_dir
+        path_or_id,
+        build_from_config,
+        revision=revision,
+        strict=strict,
+        cache_dir=cache_dir,
+        allow_non_finite=allow_non_finite,
     )
 
 
+def _checked_kwargs(registry: Registry, name: str, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """A config.json's ``kwargs`` for ``name``, each checked against its declared type."""
+    config = registry.get(name).config_class()
+    if config is not None and dataclasses.is_dataclass(config):
+        fields = {f.name for f in dataclasses.fields(config)}
+        # Builder arguments outside the config (pretrained=, checkpoint=) are the builder's.
+        check_fields(config, {k: v for k, v in kwargs.items() if k in fields}, "kwargs")
+    return kwargs
+
+
 # The protocols do not name nn.Module; check_encoder / check_fusion guarantee it.
-register_factory("encoder", lambda name, kwargs: cast(nn.Module, create_encoder(name, **kwargs)))
-register_factory("fusion", lambda name, kwargs: cast(nn.Module, create_fusion(name, **kwargs)))
+register_factory(
+    "encoder",
+    lambda name, kwargs: cast(
+        nn.Module, create_encoder(name, **_checked_kwargs(ENCODERS, name, kwargs))
+    ),
+)
+register_factory(
+    "fusion",
+    lambda name, kwargs: cast(
+        nn.Module, create_fusion(name, **_checked_kwargs(FUSIONS, name, kwargs))
+    ),
+)
 register_factory("class", _build_class)
 set_config_builder(build_from_config)

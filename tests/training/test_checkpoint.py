@@ -22,16 +22,26 @@ import pytest
 
 from tactile_zoo.training import checkpoint as ckpt
 from tactile_zoo.training import latest_checkpoint
-from tactile_zoo.training.checkpoint import (
-    WRITE_POINTS,
-    CheckpointWriteError,
-    TrainingStateError,
-    truncate_metrics,
-)
 from tests.training.test_runtime import _rows, _toy
 
 REPO = Path(__file__).resolve().parents[2]
 STEP2, STEP4, STEP6 = "step_00000002", "step_00000004", "step_00000006"
+# The writer's named write points (checkpoint.WRITE_POINTS), spelt out so that each test
+# collects, and fails on its own, against a writer without them.
+WRITE_POINTS = (
+    "started",
+    "model_written",
+    "state_written",
+    "synced",
+    "replaced",
+    "renamed",
+    "pointer_written",
+    "pointer_switched",
+    "pruned",
+    "export_written",
+    "export_replaced",
+    "export_renamed",
+)
 
 
 class _Killed(BaseException):
@@ -70,6 +80,10 @@ def _check_resumes(run: Path, straight: list[float], start: int, **overrides: An
 # A fresh run (checkpoints at 2, 4, 6; keep 1 prunes step 2 while writing step 4) reaches every
 # write point but "replaced" / "export_replaced"; the step-4 checkpoint is killed, or the export.
 FRESH = [p for p in WRITE_POINTS if p not in ("replaced", "export_replaced")]
+
+
+def test_the_writer_names_these_write_points() -> None:
+    assert ckpt.WRITE_POINTS == WRITE_POINTS
 
 
 @pytest.mark.parametrize("point", FRESH)
@@ -163,7 +177,7 @@ def test_a_torn_last_metrics_line_is_dropped_with_a_warning(
 def test_a_bad_metrics_line_before_the_last_is_named(tmp_path: Path) -> None:
     (tmp_path / "metrics.jsonl").write_text('{"step": 1}\n{"step": 2, "lo\n{"step": 3}\n')
     with pytest.raises(ValueError, match=r"metrics.jsonl, line 2: not a metrics row"):
-        truncate_metrics(tmp_path, 3)
+        ckpt.truncate_metrics(tmp_path, 3)
 
 
 def test_a_truncated_training_state_is_named_and_offers_the_previous_checkpoint(
@@ -173,7 +187,7 @@ def test_a_truncated_training_state_is_named_and_offers_the_previous_checkpoint(
     _toy(run, steps=4, keep_checkpoints=2)
     state = run / "checkpoints" / STEP4 / "training_state.pt"
     state.write_bytes(state.read_bytes()[: state.stat().st_size // 2])
-    with pytest.raises(TrainingStateError) as info:
+    with pytest.raises(ckpt.TrainingStateError) as info:
         _toy(run, keep_checkpoints=2)
     assert str(state) in str(info.value) and "truncated or damaged" in str(info.value)
     assert info.value.previous == run / "checkpoints" / STEP2
@@ -223,7 +237,7 @@ def test_a_full_disk_keeps_the_previous_checkpoint_and_names_the_path(
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(ckpt, "write_point_hook", full_at_step_4)
-    with pytest.raises(CheckpointWriteError) as info:
+    with pytest.raises(ckpt.CheckpointWriteError) as info:
         _toy(run)
     assert info.value.errno == errno.ENOSPC
     assert str(run / "checkpoints" / (STEP4 + ".tmp")) in str(info.value)
@@ -274,7 +288,7 @@ def test_a_really_full_disk_keeps_the_previous_checkpoint(
                     assert err.errno == errno.ENOSPC
 
     monkeypatch.setattr(ckpt, "write_point_hook", fill_the_disk_before_step_4)
-    with pytest.raises(CheckpointWriteError) as info:
+    with pytest.raises(ckpt.CheckpointWriteError) as info:
         _toy(run)
     assert info.value.errno == errno.ENOSPC and info.value.free_bytes is not None
     assert STEP4 in str(info.value)

@@ -30,7 +30,8 @@ from torch import nn
 
 from ..constants import ACTION_KEY, ACTION_PAD_KEY, CAMERA_PREFIX, STATE_KEY, TACTILE_PREFIX
 from ..data.actions import resolve_delta_dims, to_absolute
-from ..hub import PretrainedMixin, to_jsonable
+from ..hub import CheckpointFormatError, PretrainedMixin, to_jsonable
+from ..hub.config_check import check_fields
 from ..observation import ObservationEncoder
 from ..pos_embed import sine_1d
 from ..registry import build_from_config, get_build_config, register_factory
@@ -585,6 +586,12 @@ class ACTPolicy(FastPathMixin, PretrainedMixin, nn.Module):
 
 def _from_config(name: str, kwargs: dict[str, Any]) -> ACTPolicy:
     del name
+    # config.json is data from a file: each field is checked against its declared type here,
+    # so "action_dim": "eight" is named as such rather than failing inside int().
+    missing = [k for k in ("config", "obs_encoder", "action_dim", "state_dim") if k not in kwargs]
+    if missing:
+        raise CheckpointFormatError(f"act_policy config: kwargs has no {missing}")
+    check_fields(_SavedPolicy, kwargs, "kwargs")
     config = ACTConfig.from_dict(dict(kwargs["config"]))
     obs_cfg = dict(kwargs["obs_encoder"])
     if obs_cfg.get("kind") == "observation_encoder":
@@ -603,11 +610,22 @@ def _from_config(name: str, kwargs: dict[str, Any]) -> ACTPolicy:
     return ACTPolicy(
         config,
         obs_encoder,
-        action_dim=int(kwargs["action_dim"]),
-        state_dim=int(kwargs["state_dim"]),
+        action_dim=kwargs["action_dim"],
+        state_dim=kwargs["state_dim"],
         # Folders saved before the preprocessor existed get its defaults.
         preprocessor=PreprocessorConfig(**dict(kwargs.get("preprocessor") or {})),
     )
+
+
+@dataclasses.dataclass
+class _SavedPolicy:
+    """The ``kwargs`` of an ``act_policy`` config.json and their JSON types."""
+
+    config: ACTConfig
+    obs_encoder: dict[str, Any]
+    action_dim: int
+    state_dim: int
+    preprocessor: PreprocessorConfig | None = None
 
 
 register_factory(KIND, _from_config)

@@ -30,11 +30,13 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import nn
 
 # Also importable from here, as before; their home is tactile_zoo.constants.
 from ..constants import CONFIG_NAME, WEIGHTS_NAME
+from ..validation import unknown_field_error
+from .config_check import check_fields, describe
 from .download import (
     HUB_PREFIX,
     WeightSource,
@@ -47,8 +49,11 @@ from .state_dict import (
     CheckpointFormatError,
     CheckpointMismatchError,
     StateDict,
+    check_finite_weights,
     load_state_dict_strict,
+    read_safetensors,
     read_state_dict,
+    torch_load_weights_only,
     unwrap_state_dict,
 )
 
@@ -127,19 +132,49 @@ def resolve_pretrained(
     return config, weights
 
 
+#: The fields of a tactile_zoo ``config.json`` and their JSON types.
+_CONFIG_FIELDS: dict[str, tuple[type, ...]] = {
+    "kind": (str,),
+    "name": (str,),
+    "kwargs": (dict,),
+    "format_version": (int,),
+}
+
+
 def read_config(config_path: str | Path) -> dict[str, Any]:
-    """Read a tactile_zoo ``config.json`` and check its layout (not whether its kind exists)."""
+    """Read a tactile_zoo ``config.json`` and check its layout (not whether its kind exists).
+
+    Raises:
+        CheckpointFormatError: not UTF-8 JSON, not an object, a missing or unknown field, or a
+            field of the wrong type (each naming the file and the field).
+    """
     config_path = Path(config_path)
     try:
-        cfg = json.loads(config_path.read_text())
-    except json.JSONDecodeError as err:
+        cfg = json.loads(config_path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise CheckpointFormatError(f"{config_path} is not valid JSON: {err}") from err
+    if not isinstance(cfg, dict):
+        raise CheckpointFormatError(
+            f"{config_path} is not a tactile_zoo config: expected a JSON object with kind, name "
+            f"and kwargs, got {describe(cfg)}"
+        )
     missing = [k for k in ("kind", "name", "kwargs") if k not in cfg]
-    if missing or not isinstance(cfg["kwargs"], dict):
+    if missing:
         raise CheckpointFormatError(
             f"{config_path} is not a tactile_zoo config: expected keys kind, name and kwargs "
             f"(a mapping), missing {missing}"
         )
+    unknown = set(cfg) - set(_CONFIG_FIELDS)
+    if unknown:
+        raise CheckpointFormatError(
+            f"{config_path}: {unknown_field_error('config.json', unknown, _CONFIG_FIELDS)}"
+        )
+    for key, types_ in _CONFIG_FIELDS.items():
+        if key in cfg and (not isinstance(cfg[key], types_) or isinstance(cfg[key], bool)):
+            expected = {str: "a string", dict: "a mapping", int: "an int"}[types_[0]]
+            raise CheckpointFormatError(
+                f"{config_path}: field {key!r}: expected {expected}, got {describe(cfg[key])}"
+            )
     return cfg
 
 
@@ -254,6 +289,28 @@ def _umask() -> int:
     return mask
 
 
+def build_saved(cfg: Mapping[str, Any], build: ConfigBuilder, config_path: Path) -> nn.Module:
+    """``build(cfg)``, every way the config fails to build a :class:`CheckpointFormatError`
+    naming ``config_path`` (an unknown field, a value of the wrong type, an unknown name).
+
+    Errors about other files (a nested checkpoint that is missing, holds another component or
+    does not match) pass through unchanged: they name their own file.
+    """
+    try:
+        return build(cfg)
+    except (CheckpointConfigError, CheckpointMismatchError, FileNotFoundError):
+        raise
+    except CheckpointFormatError as err:
+        if str(config_path) in str(err):
+            raise
+        raise CheckpointFormatError(f"{config_path}: {err}") from err
+    except (TypeError, ValueError, KeyError) as err:
+        msg = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
+        raise CheckpointFormatError(
+            f"{config_path}: {cfg['kind']} {cfg['name']!r} cannot be built from this config: {msg}"
+        ) from err
+
+
 def load_pretrained(
     path_or_id: str | Path,
     build: ConfigBuilder,
@@ -261,21 +318,28 @@ def load_pretrained(
     revision: str | None = None,
     strict: bool = True,
     cache_dir: str | Path | None = None,
+    allow_non_finite: bool = False,
 ) -> nn.Module:
     """Read a saved folder (see :func:`resolve_pretrained`), ``build`` its config, load its weights.
 
     Raises:
         FileNotFoundError: no such folder, file or hub file.
-        CheckpointFormatError: ``config.json`` is malformed or names no known component.
+        CheckpointFormatError: ``config.json`` is malformed, names no known component or holds
+            a field of the wrong type; ``model.safetensors`` is truncated or not safetensors;
+            a weight holds NaN/inf (unless ``allow_non_finite``). Each names the file.
         CheckpointMismatchError: ``strict`` and the weights do not match the built module.
     """
     config_path, weights_path = resolve_pretrained(
         path_or_id, revision=revision, cache_dir=cache_dir
     )
     cfg = read_config(config_path)
-    module = build(cfg)
+    module = build_saved(cfg, build, config_path)
     load_state_dict_strict(
-        module, load_file(str(weights_path), device="cpu"), strict=strict, source=str(weights_path)
+        module,
+        read_safetensors(weights_path),
+        strict=strict,
+        source=str(weights_path),
+        allow_non_finite=allow_non_finite,
     )
     logger.info("loaded %s %r from %s", cfg["kind"], cfg["name"], weights_path)
     for part in module.modules():  # every component inside now holds saved weights too
@@ -337,6 +401,7 @@ def init_kwargs(cls: type, kwargs: Mapping[str, Any], build: ConfigBuilder) -> d
         if isinstance(value, Mapping) and set(value) == {COMPONENT_ARG}:
             value = build(value[COMPONENT_ARG])
         elif isinstance(value, Mapping) and (config_type := _dataclass_hint(cls, name)):
+            check_fields(config_type, value, f"kwargs.{name}")
             value = config_type(**value)
         out[name] = value
     return out
@@ -433,15 +498,24 @@ class PretrainedMixin:
         revision: str | None = None,
         strict: bool = True,
         cache_dir: str | Path | None = None,
+        allow_non_finite: bool = False,
     ) -> ModuleT:
         """Load a component saved by ``save_pretrained`` (see :func:`load_pretrained`).
 
+        ``allow_non_finite`` loads weights holding NaN/inf, which are refused by default.
+
         Raises:
             TypeError: the folder holds another class of component.
+            CheckpointFormatError: a damaged or malformed file (see :func:`load_pretrained`).
         """
         # object: an nn.Module that is (checked here) also the mixin subclass ``cls``.
         module: object = load_pretrained(
-            path_or_id, _installed_builder(), revision=revision, strict=strict, cache_dir=cache_dir
+            path_or_id,
+            _installed_builder(),
+            revision=revision,
+            strict=strict,
+            cache_dir=cache_dir,
+            allow_non_finite=allow_non_finite,
         )
         if not isinstance(module, cls):
             raise TypeError(
@@ -463,7 +537,9 @@ class PretrainedMixin:
             )
         return self.checkpoint_filter(read_state_dict(path))
 
-    def load_checkpoint(self, path: str | Path, *, strict: bool = True) -> None:
+    def load_checkpoint(
+        self, path: str | Path, *, strict: bool = True, allow_non_finite: bool = False
+    ) -> None:
         """Load a checkpoint: our own saved folder, or an upstream file through the key mapping.
 
         A folder from ``save_pretrained`` (or its ``model.safetensors``) must hold this very
@@ -476,6 +552,8 @@ class PretrainedMixin:
             CheckpointConfigError: the folder holds another component or configuration (with
                 ``strict=False`` a configuration difference is only logged).
             CheckpointMismatchError: ``strict`` and the keys or shapes do not match.
+            CheckpointFormatError: a damaged file, or NaN/inf weights and not
+                ``allow_non_finite``.
         """
         assert isinstance(self, nn.Module)
         path = Path(path)
@@ -485,10 +563,12 @@ class PretrainedMixin:
         if saved is not None:
             _check_saved_config(self, saved, str(path), strict)
             weights = path / WEIGHTS_NAME if path.is_dir() else path
-            state_dict = load_file(str(weights), device="cpu")
+            state_dict = read_safetensors(weights)
         else:
             state_dict = self.read_checkpoint(path)
-        load_state_dict_strict(self, state_dict, strict=strict, source=str(path))
+        load_state_dict_strict(
+            self, state_dict, strict=strict, source=str(path), allow_non_finite=allow_non_finite
+        )
         for part in self.modules():
             if isinstance(part, PretrainedMixin):
                 part.weights_source = str(path)
@@ -508,6 +588,8 @@ __all__ = [
     "PretrainedMixin",
     "StateDict",
     "WeightSource",
+    "build_saved",
+    "check_finite_weights",
     "check_saved_identity",
     "config_differences",
     "hub_download",
@@ -516,11 +598,13 @@ __all__ = [
     "load_pretrained",
     "load_state_dict_strict",
     "read_config",
+    "read_safetensors",
     "read_state_dict",
     "resolve_pretrained",
     "resolve_weight_source",
     "saved_config",
     "set_config_builder",
     "to_jsonable",
+    "torch_load_weights_only",
     "unwrap_state_dict",
 ]

@@ -1,19 +1,24 @@
 """Reading state dicts safely and loading them strictly, with one error that lists everything.
 
 Pickles (``.pth``, ``.pt``, ``.ckpt``, ``.bin``) are read only with
-``torch.load(weights_only=True)``; safetensors files directly. :func:`load_state_dict_strict`
+``torch.load(weights_only=True)``; safetensors files directly. A file that cannot be read
+(truncated, empty, another format) is a :class:`CheckpointFormatError` naming it, a truncated
+pickle diagnosed as such rather than as one holding Python objects. :func:`load_state_dict_strict`
 collects missing keys, unexpected keys and shape mismatches into one
-:class:`CheckpointMismatchError`.
+:class:`CheckpointMismatchError`, and refuses NaN/inf weights unless ``allow_non_finite``.
 """
 
 from __future__ import annotations
 
 import logging
 import pickle
+import struct
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file
 from torch import nn
 
@@ -55,6 +60,52 @@ def _abbrev(items: list[str], limit: int = 25) -> str:
     return head if len(items) <= limit else f"{head}, ... (+{len(items) - limit} more)"
 
 
+def read_safetensors(path: str | Path) -> StateDict:
+    """The tensors of a safetensors file, on the CPU.
+
+    Raises:
+        CheckpointFormatError: the file is truncated, empty or not safetensors (naming it).
+    """
+    try:
+        return load_file(str(path), device="cpu")
+    except (SafetensorError, OSError, ValueError) as err:
+        raise CheckpointFormatError(
+            f"{path} is not a readable safetensors file (truncated, empty or another format): {err}"
+        ) from err
+
+
+def torch_load_weights_only(path: str | Path) -> Any:
+    """``torch.load(path, weights_only=True)`` on the CPU, its failures diagnosed.
+
+    Raises:
+        CheckpointFormatError: the file pickles Python objects beyond tensors, or it is
+            truncated or damaged (each named as such, with the file).
+    """
+    try:
+        return torch.load(str(path), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        if "weights only load failed" not in str(err).lower():
+            raise _damaged(path, err) from err
+        raise CheckpointFormatError(
+            f"{path} cannot be read with torch.load(weights_only=True): it pickles Python objects "
+            "beyond tensors (optimizer state, configs). tactile_zoo never unpickles arbitrary "
+            "code; use the released .safetensors file instead, or re-save only the state dict. "
+            f"Underlying error: {str(err).splitlines()[0]}"
+        ) from err
+    except (RuntimeError, OSError, EOFError, KeyError, ValueError, struct.error) as err:
+        # What torch's zip and legacy readers raise on a cut-off or overwritten file.
+        raise _damaged(path, err) from err
+
+
+def _damaged(path: str | Path, err: BaseException) -> CheckpointFormatError:
+    detail = (str(err).splitlines() or [""])[0] or type(err).__name__
+    size = Path(path).stat().st_size if Path(path).is_file() else 0
+    return CheckpointFormatError(
+        f"{path} is truncated or damaged ({size} bytes; not a complete torch.save file): "
+        f"{type(err).__name__}: {detail}"
+    )
+
+
 def read_state_dict(path: str | Path) -> StateDict:
     """Read a flat ``{key: tensor}`` state dict from a safetensors or pickle checkpoint.
 
@@ -70,17 +121,8 @@ def read_state_dict(path: str | Path) -> StateDict:
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint file not found: {path}")
     if path.suffix == ".safetensors":
-        return load_file(str(path), device="cpu")
-    try:
-        obj = torch.load(str(path), map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, AttributeError) as err:
-        raise CheckpointFormatError(
-            f"{path} cannot be read with torch.load(weights_only=True): it pickles Python objects "
-            "beyond tensors (optimizer state, configs). tactile_zoo never unpickles arbitrary "
-            "code; use the released .safetensors file instead, or re-save only the state dict. "
-            f"Underlying error: {str(err).splitlines()[0]}"
-        ) from err
-    return unwrap_state_dict(obj, str(path))
+        return read_safetensors(path)
+    return unwrap_state_dict(torch_load_weights_only(path), str(path))
 
 
 def unwrap_state_dict(obj: object, source: str) -> StateDict:
@@ -103,15 +145,19 @@ def load_state_dict_strict(
     *,
     strict: bool = True,
     source: str = "checkpoint",
+    allow_non_finite: bool = False,
 ) -> None:
     """Load ``state_dict`` into ``module``; with ``strict`` any discrepancy raises.
 
     Unlike ``nn.Module.load_state_dict(strict=True)``, shape mismatches are collected with the
     key lists, so one error names everything that is wrong. With ``strict=False`` matching
-    entries load and the discrepancies are logged as a warning.
+    entries load and the discrepancies are logged as a warning. Floating-point entries holding
+    NaN or inf are refused (a diverged or damaged checkpoint would otherwise load silently and
+    drive a robot with NaN) unless ``allow_non_finite``.
 
     Raises:
         CheckpointMismatchError: ``strict`` and keys are missing, unexpected or mis-shaped.
+        CheckpointFormatError: NaN/inf weights and not ``allow_non_finite``.
     """
     expected = module.state_dict()
     missing = sorted(set(expected) - set(state_dict))
@@ -128,4 +174,26 @@ def load_state_dict_strict(
         logger.warning("%s (loading the matching entries because strict=False)", err)
     bad = {k for k, _, _ in mismatched}
     loadable = {k: v for k, v in state_dict.items() if k in expected and k not in bad}
+    if not allow_non_finite:
+        check_finite_weights(loadable, source)
     module.load_state_dict(loadable, strict=False)
+
+
+def check_finite_weights(state_dict: Mapping[str, torch.Tensor], source: str) -> None:
+    """Refuse floating-point entries of ``state_dict`` that hold NaN or inf.
+
+    Raises:
+        CheckpointFormatError: naming ``source``, the bad keys and how many entries each has.
+    """
+    bad = []
+    for key, value in state_dict.items():
+        if isinstance(value, torch.Tensor) and (value.is_floating_point() or value.is_complex()):
+            count = int((~torch.isfinite(value)).sum())
+            if count:
+                bad.append(f"{key} ({count} of {value.numel()})")
+    if bad:
+        raise CheckpointFormatError(
+            f"{source}: {len(bad)} weight tensor(s) hold NaN/inf values: {_abbrev(bad)}. The "
+            "checkpoint is damaged or from a diverged run; pass allow_non_finite=True to load "
+            "it anyway"
+        )

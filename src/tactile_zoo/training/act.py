@@ -281,9 +281,9 @@ class ACTTask(TrainingTask):
         return {}  # the weights are the checkpoint's model/ folder
 
     def load_training_state(self, state: Mapping[str, Any], model_dir: Path) -> None:
-        from safetensors.torch import load_file
+        from ..hub import read_safetensors
 
-        weights = load_file(str(model_dir / WEIGHTS_NAME), device="cpu")
+        weights = read_safetensors(model_dir / WEIGHTS_NAME)
         load_state_dict_strict(self.policy, weights, source=str(model_dir))
 
     def close(self) -> None:

@@ -34,7 +34,6 @@ import io
 import json
 import logging
 import os
-import pickle
 import random
 import re
 import shutil
@@ -52,7 +51,7 @@ from ..constants import (
     METRICS_FILE,
     TRAINING_STATE_FILE,
 )
-from ..hub import CheckpointFormatError
+from ..hub import CheckpointFormatError, torch_load_weights_only
 
 logger = logging.getLogger(__name__)
 
@@ -466,13 +465,9 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if not file.is_file():
         raise FileNotFoundError(f"no {TRAINING_STATE_FILE} in checkpoint folder {path}")
     try:
-        state = torch.load(file, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError, ValueError, OSError) as err:
-        raise TrainingStateError(
-            f"{file} is truncated or damaged ({str(err).splitlines()[0]})",
-            path,
-            previous_checkpoint(path),
-        ) from err
+        state = torch_load_weights_only(file)
+    except CheckpointFormatError as err:
+        raise TrainingStateError(str(err), path, previous_checkpoint(path)) from err
     missing = [k for k in _STATE_KEYS if not isinstance(state, dict) or k not in state]
     if missing:
         raise TrainingStateError(

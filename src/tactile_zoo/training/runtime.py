@@ -239,10 +239,13 @@ def _to_device(value: Any, device: torch.device) -> Any:
     return value
 
 
-def _resume_source(run: RunConfig, output_dir: Path) -> Path | None:
+def _resume_source(run: RunConfig, output_dir: Path, ctx: distributed.DistContext) -> Path | None:
     if isinstance(run.resume, str):
         return Path(run.resume)
-    latest = resume_checkpoint(output_dir) if run.resume else latest_checkpoint(output_dir)
+    if run.resume and ctx.is_main:
+        resume_checkpoint(output_dir)  # finishes an interrupted checkpoint, warns of a fallback
+    ctx.barrier()  # every rank then finds the same checkpoint
+    latest = latest_checkpoint(output_dir)
     if latest is not None and not run.resume:
         raise ValueError(
             f"{output_dir} already holds checkpoints (latest {latest.name}); set resume: true to "
@@ -289,7 +292,7 @@ def _fit(
             f"batch_size {batch_size} must be divisible by world_size * grad_accum "
             f"({ctx.world_size} * {run.grad_accum} = {shards})"
         )
-    resume_from = _resume_source(run, output_dir)
+    resume_from = _resume_source(run, output_dir, ctx)
     export_dir = output_dir / EXPORT_DIR
     settings = {"task": task.name, "run": to_plain(run), "config": to_plain(task.config)}
     allowed = RunConfig.RESUMABLE + task.resumable_fields
@@ -303,7 +306,9 @@ def _fit(
                 f"{resume_from} was written by {state['world_size']} processes, this run has "
                 f"{ctx.world_size}; resume with the same number for an exact resume"
             )
-        if int(state["step"]) >= run.steps and export_complete(export_dir):
+        # At the final step without its export (killed while exporting) the run exports.
+        done = int(state["step"])
+        if done > run.steps or (done == run.steps and export_complete(export_dir)):
             raise ValueError(
                 f"{resume_from} is at step {state['step']} and steps={run.steps}: nothing left "
                 "to train (raise steps to continue)"
@@ -337,7 +342,7 @@ def _fit(
         optimizer.load_state_dict(state["optimizer"])
         scaler.load_state_dict(state["scaler"])
         set_rng_state(state["rng"][ctx.rank], ctx.device)
-        start = min(int(state["step"]), run.steps)
+        start = int(state["step"])
         if ctx.is_main:
             logger.info("resumed from %s at step %d", resume_from, start)
             if start == run.steps:
