@@ -20,6 +20,7 @@ from typing import Any
 
 import pytest
 
+import tactile_zoo
 from tactile_zoo.training import checkpoint as ckpt
 from tactile_zoo.training import latest_checkpoint
 from tests.training.test_runtime import _rows, _toy
@@ -304,7 +305,9 @@ def test_a_really_full_disk_keeps_the_previous_checkpoint(
 
 def _child_env() -> dict[str, str]:
     env = os.environ.copy()
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO / "src"), str(REPO)])
+    # The children import the tactile_zoo this test imported, and the tests package.
+    src = Path(tactile_zoo.__file__).resolve().parents[1]
+    env["PYTHONPATH"] = os.pathsep.join([str(src), str(REPO)])
     env["OMP_NUM_THREADS"] = "1"
     return env
 
@@ -388,6 +391,7 @@ _SIGNAL_CHILD = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
 def test_fit_turns_sigterm_and_sighup_into_the_resume_checkpoint(
     tmp_path: Path, sig: signal.Signals, straight: list[float]
