@@ -224,3 +224,26 @@ def test_check_value_accepts_exactly_the_declared_json_types(value: object) -> N
     )
     assert accepts(tuple[int, int]) == pair
     assert accepts(int | tuple[int, int]) == (is_int or pair)
+
+
+@pytest.mark.parametrize("damage", ["weights", "config"])
+def test_run_policy_names_a_damaged_policy_without_a_traceback(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], damage: str
+) -> None:
+    import yaml
+
+    from tactile_zoo.cli import main
+    from tests.act.tiny import station_policy
+
+    folder = station_policy().save_pretrained(tmp_path / "policy")
+    if damage == "weights":
+        bad = folder / "model.safetensors"
+        bad.write_bytes(bad.read_bytes()[:100])
+    else:
+        bad = _edit_config(folder, lambda c: c["kwargs"].update(action_dim="eight"))
+    station = {"fake_sensors": True, "fake_arm": True, "cameras": {"front": ""}}
+    cfg = {"station": {**station, "digits": {"left": "", "right": ""}}, "policy": "policy"}
+    (tmp_path / "run.yaml").write_text(yaml.safe_dump({**cfg, "steps": 2}))
+    assert main(["run-policy", str(tmp_path / "run.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "Traceback" not in err

@@ -20,10 +20,10 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
 from ..constants import ACTION_KEY, CAMERA_PREFIX, IMAGENET_MEAN, IMAGENET_STD, STATE_KEY
-from ..hub import CheckpointFormatError
+from ..hub import CheckpointFormatError, read_safetensors
 
 PREPROCESSOR_CONFIG = "policy_preprocessor.json"
 POSTPROCESSOR_CONFIG = "policy_postprocessor.json"
@@ -91,7 +91,7 @@ class _Normalizer:
     @classmethod
     def read(cls, fetch: Fetch, step: Mapping[str, Any]) -> _Normalizer:
         cfg = step.get("config", {})
-        flat = load_file(str(fetch(step["state_file"]))) if step.get("state_file") else {}
+        flat = read_safetensors(fetch(step["state_file"])) if step.get("state_file") else {}
         stats: Stats = {}
         for flat_key, tensor in flat.items():
             key, stat = flat_key.rsplit(".", 1)
