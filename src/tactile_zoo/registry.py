@@ -312,6 +312,10 @@ def _build_kwargs(
     if saved is None:
         return dict(overrides)
     check_saved_identity(saved, registry.kind, entry.name, str(checkpoint))
+    try:
+        _checked_kwargs(registry, entry.name, saved["kwargs"])
+    except CheckpointFormatError as err:
+        raise CheckpointFormatError(f"{checkpoint}: {err}") from err
     return {**saved["kwargs"], **overrides}
 
 
@@ -456,11 +460,16 @@ def from_pretrained(
 
 
 def _checked_kwargs(registry: Registry, name: str, kwargs: dict[str, Any]) -> dict[str, Any]:
-    """A config.json's ``kwargs`` for ``name``, each checked against its declared type."""
-    config = registry.get(name).config_class()
+    """A config.json's ``kwargs`` for ``name``: unknown ones refused, each known one checked
+    against its declared type (``CheckpointFormatError`` naming the field)."""
+    entry = registry.get(name)
+    known = entry.arguments()
+    unknown = set(kwargs) - set(known or kwargs)
+    if unknown:
+        raise CheckpointFormatError(str(unknown_field_error("kwargs", unknown, known or ())))
+    config = entry.config_class()
     if config is not None and dataclasses.is_dataclass(config):
         fields = {f.name for f in dataclasses.fields(config)}
-        # Builder arguments outside the config (pretrained=, checkpoint=) are the builder's.
         check_fields(config, {k: v for k, v in kwargs.items() if k in fields}, "kwargs")
     return kwargs
 

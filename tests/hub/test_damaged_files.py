@@ -92,6 +92,10 @@ def test_a_malformed_config_json_names_the_file_and_field(
     with pytest.raises(CheckpointFormatError, match=message) as info:
         tz.from_pretrained(folder)
     assert str(config) in str(info.value)
+    if "resnet99" not in message:  # create_encoder reads the folder's config too
+        with pytest.raises(CheckpointFormatError, match=message) as info:
+            tz.create_encoder("resnet18", checkpoint=folder)
+        assert str(folder) in str(info.value)
 
 
 def test_a_config_json_that_is_not_utf8_is_named(folder: Path) -> None:
