@@ -35,8 +35,7 @@ from torch import nn
 
 # Also importable from here, as before; their home is tactile_zoo.constants.
 from ..constants import CONFIG_NAME, WEIGHTS_NAME
-from ..validation import unknown_field_error
-from .config_check import check_fields, describe
+from .config_check import check_fields, read_config
 from .download import (
     HUB_PREFIX,
     WeightSource,
@@ -130,52 +129,6 @@ def resolve_pretrained(
                 f"{WEIGHTS_NAME} (written by save_pretrained)"
             )
     return config, weights
-
-
-#: The fields of a tactile_zoo ``config.json`` and their JSON types.
-_CONFIG_FIELDS: dict[str, tuple[type, ...]] = {
-    "kind": (str,),
-    "name": (str,),
-    "kwargs": (dict,),
-    "format_version": (int,),
-}
-
-
-def read_config(config_path: str | Path) -> dict[str, Any]:
-    """Read a tactile_zoo ``config.json`` and check its layout (not whether its kind exists).
-
-    Raises:
-        CheckpointFormatError: not UTF-8 JSON, not an object, a missing or unknown field, or a
-            field of the wrong type (each naming the file and the field).
-    """
-    config_path = Path(config_path)
-    try:
-        cfg = json.loads(config_path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise CheckpointFormatError(f"{config_path} is not valid JSON: {err}") from err
-    if not isinstance(cfg, dict):
-        raise CheckpointFormatError(
-            f"{config_path} is not a tactile_zoo config: expected a JSON object with kind, name "
-            f"and kwargs, got {describe(cfg)}"
-        )
-    missing = [k for k in ("kind", "name", "kwargs") if k not in cfg]
-    if missing:
-        raise CheckpointFormatError(
-            f"{config_path} is not a tactile_zoo config: expected keys kind, name and kwargs "
-            f"(a mapping), missing {missing}"
-        )
-    unknown = set(cfg) - set(_CONFIG_FIELDS)
-    if unknown:
-        raise CheckpointFormatError(
-            f"{config_path}: {unknown_field_error('config.json', unknown, _CONFIG_FIELDS)}"
-        )
-    for key, types_ in _CONFIG_FIELDS.items():
-        if key in cfg and (not isinstance(cfg[key], types_) or isinstance(cfg[key], bool)):
-            expected = {str: "a string", dict: "a mapping", int: "an int"}[types_[0]]
-            raise CheckpointFormatError(
-                f"{config_path}: field {key!r}: expected {expected}, got {describe(cfg[key])}"
-            )
-    return cfg
 
 
 def saved_config(path: str | Path) -> dict[str, Any] | None:

@@ -6,22 +6,25 @@ surface as ``invalid literal for int()`` from deep inside a constructor. :func:`
 checks one JSON value against a type annotation (``int``, ``float``, ``bool``, ``str``, ``None``,
 ``Literal``, unions, tuples, lists, mappings, nested dataclasses); :func:`check_fields` checks
 a mapping against a dataclass, unknown fields included (with the did-you-mean of
-:func:`~tactile_zoo.validation.unknown_field_error`). Annotations it does not know (``Any``,
+:func:`~tactile_zoo.validation.unknown_field_error`); :func:`read_config` reads a
+``config.json`` and checks its layout. Annotations it does not know (``Any``,
 classes) accept any value: the constructor's own checks still run.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import types
 import typing
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 from ..validation import unknown_field_error
 from .state_dict import CheckpointFormatError
 
-__all__ = ["check_fields", "check_value", "describe"]
+__all__ = ["check_fields", "check_value", "describe", "read_config"]
 
 
 def describe(value: object) -> str:
@@ -131,3 +134,49 @@ def check_fields(cls: type, values: object, where: str) -> None:
         return
     for key, value in values.items():
         check_value(value, hints.get(key, Any), f"{where}.{key}")
+
+
+#: The fields of a tactile_zoo ``config.json`` and their JSON types.
+_CONFIG_FIELDS: dict[str, tuple[type, ...]] = {
+    "kind": (str,),
+    "name": (str,),
+    "kwargs": (dict,),
+    "format_version": (int,),
+}
+
+
+def read_config(config_path: str | Path) -> dict[str, Any]:
+    """Read a tactile_zoo ``config.json`` and check its layout (not whether its kind exists).
+
+    Raises:
+        CheckpointFormatError: not UTF-8 JSON, not an object, a missing or unknown field, or a
+            field of the wrong type (each naming the file and the field).
+    """
+    config_path = Path(config_path)
+    try:
+        cfg = json.loads(config_path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise CheckpointFormatError(f"{config_path} is not valid JSON: {err}") from err
+    if not isinstance(cfg, dict):
+        raise CheckpointFormatError(
+            f"{config_path} is not a tactile_zoo config: expected a JSON object with kind, name "
+            f"and kwargs, got {describe(cfg)}"
+        )
+    missing = [k for k in ("kind", "name", "kwargs") if k not in cfg]
+    if missing:
+        raise CheckpointFormatError(
+            f"{config_path} is not a tactile_zoo config: expected keys kind, name and kwargs "
+            f"(a mapping), missing {missing}"
+        )
+    unknown = set(cfg) - set(_CONFIG_FIELDS)
+    if unknown:
+        raise CheckpointFormatError(
+            f"{config_path}: {unknown_field_error('config.json', unknown, _CONFIG_FIELDS)}"
+        )
+    for key, types_ in _CONFIG_FIELDS.items():
+        if key in cfg and (not isinstance(cfg[key], types_) or isinstance(cfg[key], bool)):
+            expected = {str: "a string", dict: "a mapping", int: "an int"}[types_[0]]
+            raise CheckpointFormatError(
+                f"{config_path}: field {key!r}: expected {expected}, got {describe(cfg[key])}"
+            )
+    return cfg
