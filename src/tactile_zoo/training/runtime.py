@@ -18,8 +18,12 @@ What it guarantees for every task:
   device (else foreach), channels-last weights (``RunConfig.channels_last``), frozen BatchNorms
   folded into their convolutions while training (``RunConfig.fold_frozen_bn``), and the opt-in
   ``torch.compile`` (``RunConfig.compile``).
-- **Loud failures**: a non-finite loss stops the run naming the step; Ctrl-C in a one-process
-  run writes a checkpoint of the last completed step and logs how to resume.
+- **Loud failures**: a non-finite loss stops the run naming the step; Ctrl-C, SIGTERM or SIGHUP
+  in a one-process run writes a checkpoint of the last completed step (unless it is already
+  saved) and logs how to resume.
+- **No kill strands a run** (:mod:`.checkpoint`): checkpoints and the final export appear only
+  complete; resume takes the newest complete checkpoint, and a run killed during its final
+  export writes the export when it runs again.
 """
 
 from __future__ import annotations
@@ -41,17 +45,25 @@ from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
 from ..config_files import to_plain
-from ..constants import EXPORT_DIR, METRICS_FILE, RUN_CONFIG_FILE
+from ..constants import CHECKPOINT_MODEL_DIR, EXPORT_DIR, METRICS_FILE, RUN_CONFIG_FILE
 from ..data.samplers import ShardedBatchSampler
+from ..hub import CheckpointFormatError
+from ..signals import terminate_as_interrupt
 from . import distributed
 from .checkpoint import (
+    TrainingStateError,
+    atomic_write_text,
+    export_complete,
     latest_checkpoint,
     load_checkpoint,
+    previous_checkpoint,
+    resume_checkpoint,
     rng_state,
     save_checkpoint,
     seed_everything,
     set_rng_state,
     truncate_metrics,
+    write_export,
 )
 from .config import RunConfig, check_same_settings
 from .speed import build_adamw, compile_model, folded_frozen_batchnorm, to_channels_last
@@ -228,9 +240,12 @@ def _to_device(value: Any, device: torch.device) -> Any:
     return value
 
 
-def _resume_source(run: RunConfig, output_dir: Path) -> Path | None:
+def _resume_source(run: RunConfig, output_dir: Path, ctx: distributed.DistContext) -> Path | None:
     if isinstance(run.resume, str):
         return Path(run.resume)
+    if run.resume and ctx.is_main:
+        resume_checkpoint(output_dir)  # finishes an interrupted checkpoint, warns of a fallback
+    ctx.barrier()  # every rank then finds the same checkpoint
     latest = latest_checkpoint(output_dir)
     if latest is not None and not run.resume:
         raise ValueError(
@@ -251,14 +266,17 @@ def fit(task: TrainingTask, run: RunConfig) -> FitResult:
         raise TypeError(f"task must be a TrainingTask, got {type(task).__name__}")
     if not isinstance(run, RunConfig):
         raise TypeError(f"run must be a RunConfig, got {type(run).__name__}")
-    ctx = distributed.setup(run.device)
-    try:
-        # Holds what _fit changes on the task only while it trains (the live BatchNorm fold).
-        with contextlib.ExitStack() as while_training:
-            return _fit(task, run, ctx, while_training)
-    finally:
-        task.close()
-        ctx.close()
+    # SIGTERM / SIGHUP take the Ctrl-C path (the resume checkpoint) for library callers too;
+    # inside tactile-zoo's CLI this nests in the block every command already runs in.
+    with terminate_as_interrupt():
+        ctx = distributed.setup(run.device)
+        try:
+            # Holds what _fit changes on the task only while it trains (the live BatchNorm fold).
+            with contextlib.ExitStack() as while_training:
+                return _fit(task, run, ctx, while_training)
+        finally:
+            task.close()
+            ctx.close()
 
 
 def _fit(
@@ -275,7 +293,8 @@ def _fit(
             f"batch_size {batch_size} must be divisible by world_size * grad_accum "
             f"({ctx.world_size} * {run.grad_accum} = {shards})"
         )
-    resume_from = _resume_source(run, output_dir)
+    resume_from = _resume_source(run, output_dir, ctx)
+    export_dir = output_dir / EXPORT_DIR
     settings = {"task": task.name, "run": to_plain(run), "config": to_plain(task.config)}
     allowed = RunConfig.RESUMABLE + task.resumable_fields
     state = None
@@ -288,7 +307,9 @@ def _fit(
                 f"{resume_from} was written by {state['world_size']} processes, this run has "
                 f"{ctx.world_size}; resume with the same number for an exact resume"
             )
-        if int(state["step"]) >= run.steps:
+        # At the final step without its export (killed while exporting) the run exports.
+        done = int(state["step"])
+        if done > run.steps or (done == run.steps and export_complete(export_dir)):
             raise ValueError(
                 f"{resume_from} is at step {state['step']} and steps={run.steps}: nothing left "
                 "to train (raise steps to continue)"
@@ -311,13 +332,27 @@ def _fit(
     start = 0
     if state is not None:
         assert resume_from is not None
-        task.load_training_state(state["task"], resume_from / "model")
+        try:
+            task.load_training_state(state["task"], resume_from / CHECKPOINT_MODEL_DIR)
+        except (CheckpointFormatError, FileNotFoundError) as err:
+            raise TrainingStateError(
+                f"the model of checkpoint {resume_from} cannot be loaded: {err}",
+                resume_from,
+                previous_checkpoint(resume_from),
+            ) from err
         optimizer.load_state_dict(state["optimizer"])
         scaler.load_state_dict(state["scaler"])
         set_rng_state(state["rng"][ctx.rank], ctx.device)
         start = int(state["step"])
         if ctx.is_main:
             logger.info("resumed from %s at step %d", resume_from, start)
+            if start == run.steps:
+                logger.warning(
+                    "%s is the final step %d but the run has no complete export (killed while "
+                    "exporting); writing the export",
+                    resume_from,
+                    start,
+                )
 
     model: torch.nn.Module = task
     if ctx.enabled:
@@ -348,7 +383,7 @@ def _fit(
     sinks = None
     if ctx.is_main:
         output_dir.mkdir(parents=True, exist_ok=True)
-        (output_dir / RUN_CONFIG_FILE).write_text(json.dumps(settings, indent=2) + "\n")
+        atomic_write_text(output_dir / RUN_CONFIG_FILE, json.dumps(settings, indent=2) + "\n")
         truncate_metrics(output_dir, start)
         sinks = _Sinks(run, output_dir, settings)
         logger.info(
@@ -398,6 +433,8 @@ def _fit(
         if sinks is not None:
             sinks.write(rows)
 
+    saved = [start if resume_from is not None else -1]  # the step whose checkpoint exists
+
     def checkpoint(step: int) -> None:
         flush()
         rng = ctx.all_gather_object(rng_state(ctx.device))
@@ -412,6 +449,7 @@ def _fit(
                 "settings": json.dumps(settings),
             }
             save_checkpoint(output_dir, step, payload, task.export, keep=run.keep_checkpoints)
+        saved[0] = step
         ctx.barrier()
 
     progress = tqdm(
@@ -488,7 +526,8 @@ def _fit(
                 checkpoint(completed)
     except KeyboardInterrupt:
         progress.close()
-        if not ctx.enabled and run.checkpoint_every and completed > start:
+        # Not when the last step is already saved: re-writing it gains nothing.
+        if not ctx.enabled and run.checkpoint_every and completed > start and saved[0] != completed:
             pending[:] = [p for p in pending if p[0] <= completed]
             checkpoint(completed)
         logger.error(
@@ -503,10 +542,8 @@ def _fit(
         if sinks is not None:
             sinks.close()
 
-    export_dir = output_dir / EXPORT_DIR
     if ctx.is_main:
-        export_dir.mkdir(parents=True, exist_ok=True)
-        task.export(export_dir)
+        write_export(export_dir, task.export)
         logger.info("exported %s to %s", task.name, export_dir)
     ctx.barrier()
     return FitResult(
