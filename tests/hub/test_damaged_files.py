@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -79,7 +80,7 @@ def _edit_config(folder: Path, edit: Callable[[dict[str, Any]], Any]) -> Path:
         ),
         (
             lambda c: c["kwargs"].update(img_size="big"),
-            r"kwargs.img_size: expected tuple\[int, int\], got str 'big'",
+            r"kwargs.img_size: expected tuple\[int, int\], got 'big' \(a str\)",
         ),
         (lambda c: c.update(name="resnet99"), r"resnet99"),
     ],
@@ -114,19 +115,19 @@ def policy_folder(tmp_path: Path) -> Path:
     [
         (
             lambda c: c["kwargs"].update(action_dim="eight"),
-            r"kwargs.action_dim: expected int, got str 'eight'",
+            r"kwargs.action_dim: expected int, got 'eight' \(a str\)",
         ),
         (
             lambda c: c["kwargs"]["config"].update(chunk_sizee=8),
-            r"kwargs.config: unknown field 'chunk_sizee' \(did you mean 'chunk_size'\?\)",
+            r"unknown field 'kwargs.config.chunk_sizee' \(did you mean 'kwargs.config.chunk_size'\?\)",
         ),
         (
             lambda c: c["kwargs"]["config"].update(dim_model=32.5),
-            r"kwargs.config.dim_model: expected int, got float 32.5",
+            r"kwargs.config.dim_model: expected int, got 32.5 \(a float\)",
         ),
         (
             lambda c: c["kwargs"]["preprocessor"].update(num_background_frames="fifty"),
-            r"kwargs.preprocessor.num_background_frames: expected int, got str 'fifty'",
+            r"kwargs.preprocessor.num_background_frames: expected int, got 'fifty' \(a str\)",
         ),
         (lambda c: c["kwargs"].pop("state_dim") and None, r"kwargs has no \['state_dim'\]"),
         (lambda c: c["kwargs"].update(obs_encoder=7), r"kwargs.obs_encoder: expected dict"),
@@ -216,16 +217,18 @@ def test_check_value_accepts_exactly_the_declared_json_types(value: object) -> N
             return False
         return True
 
-    is_int = isinstance(value, int) and not isinstance(value, bool)
+    def integral(v: object) -> bool:
+        # The one checker coerces losslessly: 2.0 is an int, 2.5 and inf are not.
+        if isinstance(v, float):
+            return math.isfinite(v) and v.is_integer()
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    is_int = integral(value)
     assert accepts(int) == is_int
     assert accepts(bool) == isinstance(value, bool)
     assert accepts(float) == (is_int or isinstance(value, float))
     assert accepts(str | None) == (value is None or isinstance(value, str))
-    pair = (
-        isinstance(value, list)
-        and len(value) == 2
-        and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
-    )
+    pair = isinstance(value, list) and len(value) == 2 and all(integral(v) for v in value)
     assert accepts(tuple[int, int]) == pair
     assert accepts(int | tuple[int, int]) == (is_int or pair)
 

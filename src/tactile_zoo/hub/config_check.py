@@ -3,8 +3,9 @@
 A saved folder's ``config.json`` is data from a file: a value of the wrong JSON type (``"eight"``
 for an int, a string for a list) must be refused naming the field and the expected type, not
 surface as ``invalid literal for int()`` from deep inside a constructor. :func:`check_value`
-checks one JSON value against a type annotation (``int``, ``float``, ``bool``, ``str``, ``None``,
-``Literal``, unions, tuples, lists, mappings, nested dataclasses); :func:`check_fields` checks
+checks one JSON value against a type annotation by the rules of config files
+(:mod:`tactile_zoo.config_files`, the one type checker), raising
+:class:`~tactile_zoo.hub.CheckpointFormatError`; :func:`check_fields` checks
 a mapping against a dataclass, unknown fields included (with the did-you-mean of
 :func:`~tactile_zoo.validation.unknown_field_error`); :func:`read_config` reads a
 ``config.json`` and checks its layout. Annotations it does not know (``Any``,
@@ -15,12 +16,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import types
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from .. import config_files
 from ..validation import unknown_field_error
 from .state_dict import CheckpointFormatError
 
@@ -33,84 +34,17 @@ def describe(value: object) -> str:
     return f"{type(value).__name__} {shown if len(shown) <= 60 else shown[:57] + '...'}"
 
 
-def _name(hint: Any) -> str:
-    if hint is type(None):
-        return "null"
-    if isinstance(hint, type):
-        return hint.__name__
-    if typing.get_origin(hint) in (typing.Union, types.UnionType):
-        return " | ".join(_name(a) for a in typing.get_args(hint))
-    return str(hint).replace("typing.", "")
-
-
-def _matches(value: object, hint: Any, where: str) -> bool:
-    """Whether ``value`` fits ``hint``; nested problems raise with their own field name."""
-    origin = typing.get_origin(hint)
-    args = typing.get_args(hint)
-    if hint is Any or isinstance(hint, typing.TypeVar):
-        return True
-    if hint is None or hint is type(None):
-        return value is None
-    if origin is typing.Union or origin is types.UnionType:
-        arms = [a for a in args if a is not type(None)]
-        if value is None:
-            return len(arms) < len(args)
-        if len(arms) == 1:  # Optional[X]: X's own message names the nested field
-            return _matches(value, arms[0], where)
-        return any(_fits(value, a) for a in arms)
-    if origin is typing.Literal:
-        return any(value == a and type(value) is type(a) for a in args)
-    if hint is bool:
-        return isinstance(value, bool)
-    if hint is int:
-        return isinstance(value, int) and not isinstance(value, bool)
-    if hint is float:
-        return isinstance(value, int | float) and not isinstance(value, bool)
-    if hint is str:
-        return isinstance(value, str)
-    if origin in (tuple, list, Sequence) or hint in (tuple, list):
-        if not isinstance(value, list | tuple):
-            return False
-        if origin is tuple and args and args[-1] is not Ellipsis:
-            if len(value) != len(args):
-                return False
-            for i, (v, a) in enumerate(zip(value, args, strict=True)):
-                check_value(v, a, f"{where}[{i}]")
-            return True
-        item = args[0] if args else Any
-        for i, v in enumerate(value):
-            check_value(v, item, f"{where}[{i}]")
-        return True
-    if origin in (dict, Mapping) or hint in (dict, Mapping):
-        if not isinstance(value, Mapping):
-            return False
-        item = args[1] if len(args) == 2 else Any
-        for k, v in value.items():
-            check_value(v, item, f"{where}.{k}")
-        return True
-    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
-        if not isinstance(value, Mapping):
-            return False
-        check_fields(hint, value, where)
-        return True
-    return True  # a class or construct this checker does not know: the constructor decides
-
-
-def _fits(value: object, hint: Any) -> bool:
-    try:
-        return _matches(value, hint, "")
-    except CheckpointFormatError:
-        return False
-
-
 def check_value(value: object, hint: Any, where: str) -> None:
-    """Refuse ``value`` unless it fits the annotation ``hint``.
+    """Refuse ``value`` unless it fits the annotation ``hint``, by the rules config files are
+    checked with (:func:`tactile_zoo.config_files.check_value`: lossless coercions only).
 
     Raises:
-        CheckpointFormatError: ``<where>: expected <type>, got <type> <value>``.
+        CheckpointFormatError: ``<where>: expected <type>, got <value>``.
     """
-    if not _matches(value, hint, where):
-        raise CheckpointFormatError(f"{where}: expected {_name(hint)}, got {describe(value)}")
+    try:
+        config_files.check_value(value, hint, where)
+    except config_files.ConfigError as err:
+        raise CheckpointFormatError(str(err)) from err
 
 
 def check_fields(cls: type, values: object, where: str) -> None:
