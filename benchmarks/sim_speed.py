@@ -30,17 +30,9 @@ import numpy as np
 
 
 def tactile_cost(station, frames: int) -> dict[str, float]:
-    """Per-frame ms of the shader alone and of the whole DIGIT frame (sensor read, Winkler
-    depth, shader), on the gel state of a squeezed block (the contact the tasks make)."""
-    from tactile_zoo.sim.digit import winkler_depth
-    from tactile_zoo.sim.env import _TAXEL_AREA
-    from tactile_zoo.sim.scene import TAXEL_GRID
-
-    adr, _ = station.scene.tactile_adr["left"]
-    grid = station.data.sensordata[adr : adr + TAXEL_GRID[0] * TAXEL_GRID[1]]
-    depth = winkler_depth(
-        grid.reshape(TAXEL_GRID[1], TAXEL_GRID[0]), station.touch()["left"].normal, area=_TAXEL_AREA
-    )
+    """Per-frame ms of the shader alone and of the whole DIGIT frame (sensor read, gel
+    indentation, shader), on the gel state of a squeezed block (the contact the tasks make)."""
+    depth = station.gel_depth("left")
     shader = station._shaders["left"]
     out = {}
     for name, fn in (

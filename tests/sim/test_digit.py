@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tactile_zoo.sim.digit import DIGIT_SHAPE, DigitShader, winkler_depth
+from tactile_zoo.sim.digit import DIGIT_SHAPE, DigitShader
 
 ROWS, COLS = DigitShader().grid
 
@@ -16,7 +16,7 @@ def shader() -> DigitShader:
     return DigitShader()
 
 
-def _press(r0: int, r1: int, c0: int, c1: int, depth: float = 2e-5) -> np.ndarray:
+def _press(r0: int, r1: int, c0: int, c1: int, depth: float = 2e-4) -> np.ndarray:
     grid = np.zeros((ROWS, COLS), np.float32)
     grid[r0:r1, c0:c1] = depth
     return grid
@@ -25,10 +25,10 @@ def _press(r0: int, r1: int, c0: int, c1: int, depth: float = 2e-5) -> np.ndarra
 def _whole_frame(shader: DigitShader, depth: np.ndarray, pick: int) -> np.ndarray:
     # The shading over the whole frame, without render()'s cut to the contact's window: the
     # window must change nothing but the cost.
-    d = np.where(depth > 1e-9, depth, np.float32(0.0))
+    d = np.where(np.abs(depth) > 1e-9, depth, np.float32(0.0))
     gx = (shader._ay @ d) @ shader._dax.T
     gy = (shader._day @ d) @ shader._ax.T
-    flat = (shader._ay @ np.tanh(d / np.float32(shader.flat_depth))) @ shader._ax.T
+    flat = (shader._ay @ np.tanh(np.maximum(d, 0) / np.float32(shader.flat_depth))) @ shader._ax.T
     inv = 1.0 / np.sqrt(gx * gx + gy * gy + 1.0)
     terms = np.stack([-gx * inv, -gy * inv, inv - 1.0, flat], axis=-1)
     change = terms @ shader._mix
@@ -58,7 +58,7 @@ def test_contact_changes_its_own_window_only() -> None:
 
 
 def test_deeper_press_is_brighter(shader: DigitShader) -> None:
-    means = [float(shader.render(_press(4, 28, 4, 20, d)).mean()) for d in (2e-6, 1e-5, 4e-5)]
+    means = [float(shader.render(_press(4, 28, 4, 20, d)).mean()) for d in (2e-5, 2e-4, 8e-4)]
     assert means[0] < means[1] < means[2]
 
 
@@ -87,12 +87,13 @@ def test_window_matches_whole_frame_shading(
 
 
 @pytest.mark.parametrize("box", [(0, 32, 0, 24), (12, 20, 9, 15), (0, 3, 20, 24)])
-@pytest.mark.parametrize(("depth", "grey_levels"), [(3e-6, 1), (2e-5, 1), (3e-4, 3)])
+@pytest.mark.parametrize(("depth", "grey_levels"), [(3e-5, 1), (2e-4, 3), (5e-4, 7)])
 def test_coarse_shading_grid_matches_a_finer_one(
     box: tuple[int, ...], depth: float, grey_levels: int
 ) -> None:
-    # The default stride is a speed choice that must not show: the blur leaves nothing finer.
-    # The tasks press up to ~2e-5 m; a sharp-edged box 15x deeper is the hardest case.
+    # The default stride is a speed choice that must not show much: the blur leaves little
+    # finer. A sharp-edged box is the hardest case; the tasks' crowned contacts (0.1-0.8 mm)
+    # differ by 1 grey level (squeeze) to 15 at one pixel of the sheared in-hand imprint.
     grid = _press(*box, depth=depth)
     coarse, fine = DigitShader(seed=2).render(grid), DigitShader(seed=2, stride=2).render(grid)
     assert np.abs(coarse.astype(int) - fine.astype(int)).max() <= grey_levels
@@ -117,15 +118,3 @@ def test_seeded_noise_is_reproducible() -> None:
 def test_render_rejects_a_wrong_grid(shader: DigitShader) -> None:
     with pytest.raises(ValueError, match=r"expected depth \(32, 24\), got \(24, 32\)"):
         shader.render(np.zeros((COLS, ROWS)))
-
-
-def test_winkler_depth_spreads_the_force_over_the_footprint() -> None:
-    pen = np.zeros((ROWS, COLS), np.float32)
-    pen[5:10, 5:10] = 1e-4
-    area = 1e-6
-    depth = winkler_depth(pen, 2.0, stiffness=5e8, area=area)
-    # The foundation carries the force: k * sum(depth) * a == F.
-    assert float(depth.sum()) * 5e8 * area == pytest.approx(2.0, rel=1e-5)
-    assert np.count_nonzero(depth) == 25
-    assert not winkler_depth(pen, 0.0, area=area).any()
-    assert not winkler_depth(np.zeros_like(pen), 2.0, area=area).any()

@@ -1,11 +1,9 @@
 """A simulated DIGIT: gel indentation -> a raw DIGIT frame, in numpy.
 
 The footprint comes from MuJoCo's ``<tactile>`` sensor (penetration at each taxel of the gel's
-taxel grid), the magnitude from the solver's normal contact force on the gel: MuJoCo's soft
-contact penetration scales with the contact's effective mass, not with force, so it cannot
-serve as a force gauge. A Winkler foundation spreads the force over the footprint::
-
-    depth_ij = overlap_ij / sum(overlap) * F / (k_gel * a)       (a: one taxel's area)
+taxel grid), the magnitude from the solver's contact force on the gel (normal and shear):
+:class:`tactile_zoo.sim.gel.GelModel` turns them into the indentation of a crowned gel on a
+Winkler foundation, whose contact patch, depth and rim grow with force.
 
 :class:`DigitShader` turns the ``(32, 24)`` depth grid into a ``(320, 240, 3)`` uint8 BGR
 frame, the shape and colour order digit-interface returns, so the library's own preprocessing
@@ -16,8 +14,8 @@ applies unchanged:
    (``D = Ay @ depth @ Ax.T``), and take the slopes from the matrices' analytic derivatives;
 2. shade the normals ``(-gx, -gy, 1)`` with three grazing lights 120 degrees apart, one per
    colour channel, as a DIGIT's three LEDs light the gel from the sides;
-3. add a saturating term in depth (a flat face pressed uniformly has no slopes, only a
-   brighter gel), upsample the change bilinearly to the frame and add it to the bundled real
+3. add a term in depth (a flat face pressed uniformly has no slopes, only a brighter gel;
+   it rises over the gel's whole ~2 mm indentation range), upsample the change bilinearly to the frame and add it to the bundled real
    no-contact DIGIT frame plus seeded noise drawn from a precomputed bank.
 
 The result is plausible, not calibrated against a real sensor (docs/sim.md compares it with a
@@ -73,25 +71,28 @@ class DigitShader:
         blur: Gel blur, 1 sigma in taxel pitches.
         gain: Contrast of the slope shading (1 = Lambertian change).
         flat_gain: Largest brightening of a pressed area (grey levels), the flat-contact term
-            ``flat_gain * tanh(depth / flat_depth)``.
-        flat_depth: Depth (m) at which the flat-contact term reaches 76% of ``flat_gain``.
+            ``flat_gain * tanh(depth / flat_depth)``: about linear in depth up to half of
+            ``flat_depth`` and still rising at 2 mm, so a plate pressed over the whole gel
+            does not saturate over the tasks' forces (:mod:`tactile_zoo.sim.gel`).
+        flat_depth: Depth scale (m) of the flat-contact term.
         elevation_deg: Elevation of the three lights above the gel plane.
         noise: Standard deviation of the sensor noise (grey levels).
         seed: Seeds the noise bank and its draws.
         noise_bank: Number of precomputed noise frames.
         stride: Frame pixels per shading pixel. The shading runs on a coarser grid and is
             upsampled bilinearly: at the default 4 (80 x 60) the default blur spans 2 shading
-            pixels (1 sigma), so a finer grid adds nothing visible. Against stride 2 the
-            frames differ by at most one grey level at the tasks' depths (~0.02 mm) and by
-            three for a sharp-edged 0.3 mm press, at about 2/3 of the cost.
+            pixels (1 sigma), so a finer grid adds little. Against stride 2 the
+            frames differ by one grey level for a squeezed plate, by up to 15 at single
+            pixels of a sheared in-hand imprint and by 7 for a sharp-edged 0.5 mm box, at
+            about 2/3 of the cost.
     """
 
     grid: tuple[int, int] = (32, 24)
     pitch: float = 0.02 / 31
     blur: float = 0.8
-    gain: float = 3.0
-    flat_gain: float = 80.0
-    flat_depth: float = 1.0e-5
+    gain: float = 5.0
+    flat_gain: float = 250.0
+    flat_depth: float = 5.0e-4
     elevation_deg: float = 25.0
     noise: float = 1.5
     seed: int = 0
@@ -142,15 +143,16 @@ class DigitShader:
         self._bank_f32 = noisy
 
     def render(self, depth: np.ndarray) -> np.ndarray:
-        """``depth``: ``(rows, cols)`` gel indentation (m, >= 0) on the taxel grid, row 0 at
-        the top of the image -> ``(320, 240, 3)`` uint8 BGR frame."""
+        """``depth``: ``(rows, cols)`` gel indentation (m; negative: raised) on the taxel grid,
+        row 0 at the top of the image -> ``(320, 240, 3)`` uint8 BGR frame."""
         depth = np.asarray(depth, dtype=np.float32)
         if depth.shape != tuple(self.grid):
             raise ValueError(f"DigitShader.render: expected depth {self.grid}, got {depth.shape}")
         pick = int(self._rng.integers(self.noise_bank))
         out = self._bank_u8[pick].copy()
         # Sub-nanometre depths change nothing visible but would underflow to denormals.
-        depth = np.where(depth > 1e-9, depth, np.float32(0.0))
+        # Negative depths are gel raised above its rest surface (the lip around a contact).
+        depth = np.where(np.abs(depth) > 1e-9, depth, np.float32(0.0))
         rows, cols = np.nonzero(depth.any(axis=1))[0], np.nonzero(depth.any(axis=0))[0]
         if rows.size == 0:
             return out
@@ -162,7 +164,7 @@ class DigitShader:
         left = ay @ depth
         gx = left @ dax.T
         gy = (day @ depth) @ ax.T
-        flat = (ay @ np.tanh(depth / np.float32(self.flat_depth))) @ ax.T
+        flat = (ay @ np.tanh(np.maximum(depth, 0) / np.float32(self.flat_depth))) @ ax.T
         inv = 1.0 / np.sqrt(gx * gx + gy * gy + 1.0)
         # Per pixel (n . l - l_z) for each channel's light plus the flat term, as one product
         # (H*W, 4) @ (4, 3) that writes the frame's own (H, W, 3) layout; n = (-gx, -gy, 1)/|.|.
@@ -180,24 +182,3 @@ class DigitShader:
         out[y0:y1, x0:x1] = cv2.add(change, self._bank_f32[pick][y0:y1, x0:x1], dtype=cv2.CV_8U)
         return out
 
-
-def winkler_depth(
-    penetration: np.ndarray, normal_force: float, *, stiffness: float = 5.0e8, area: float
-) -> np.ndarray:
-    """Indentation per taxel (m) from the sensor's footprint and the contact force.
-
-    Args:
-        penetration: ``(rows, cols)`` penetration from ``<tactile>`` (m); only its shape
-            matters (the footprint).
-        normal_force: Normal force on the gel (N).
-        stiffness: Gel foundation stiffness (Pa/m).
-        area: Area of one taxel (m^2).
-
-    Returns:
-        ``(rows, cols)`` float32 depth; zeros without contact.
-    """
-    overlap = np.clip(np.asarray(penetration, dtype=np.float32), 0.0, None)
-    total = float(overlap.sum())
-    if total <= 0.0 or normal_force <= 0.0:
-        return np.zeros_like(overlap)
-    return overlap * np.float32(normal_force / (stiffness * area * total))

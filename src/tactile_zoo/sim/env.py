@@ -31,14 +31,14 @@ from ..constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PR
 from ..rollout.clock import Clock, MonotonicClock
 from ..rollout.station import Observation, StationSpec, timestamp_key
 from ._gl import check_rendering, import_mujoco
-from .digit import DIGIT_SHAPE, DigitShader, winkler_depth
+from .digit import DIGIT_SHAPE, DigitShader
+from .gel import GelModel
 from .physics import GelTouch, gel_touch
 from .scene import (
     ARM_JOINTS,
     CAMERAS,
     CONTROL_HZ,
     FINGERS,
-    GEL_HALF,
     GRIPPER_MAX,
     HOME_Q,
     SUBSTEPS,
@@ -57,7 +57,6 @@ CLOCKS = ("host", "sim")
 #: Largest joint change per control step (rad): 1.5 rad/s at 30 Hz.
 MAX_JOINT_STEP = 0.05
 MAX_GRIPPER_STEP = 0.01
-_TAXEL_AREA = (2 * GEL_HALF[1] / (TAXEL_GRID[0] - 1)) * (2 * GEL_HALF[2] / (TAXEL_GRID[1] - 1))
 
 
 class SimClock:
@@ -181,6 +180,7 @@ class SimStation:
             weakref.finalize(self, self._renderers.close)
             self._option = scene_option(self.scene)
         self._shaders = {s: DigitShader(seed=i) for i, s in enumerate(self.sensors)}
+        self.gel = GelModel()
         joints = [mj.mj_name2id(self.model, mj.mjtObj.mjOBJ_JOINT, n) for n in ARM_JOINTS]
         low = [*self.model.jnt_range[joints, 0], 0.0]
         high = [*self.model.jnt_range[joints, 1], GRIPPER_MAX]
@@ -300,16 +300,24 @@ class SimStation:
             stream
         ].result()
 
+    def gel_depth(self, sensor: str) -> np.ndarray:
+        """``(32, 24)`` indentation (m) of ``sensor``'s gel now: the ``<tactile>`` footprint
+        with the solver's normal and shear force on it (:class:`~tactile_zoo.sim.gel.GelModel`)."""
+        adr, _ = self.scene.tactile_adr[sensor]
+        grid = self.data.sensordata[adr : adr + TAXEL_GRID[0] * TAXEL_GRID[1]]
+        touch = self.touch()[sensor]
+        # The shear in the gel's frame (x normal, y across = columns, z along = rows).
+        axes = self.data.geom_xmat[self.scene.gels[sensor]].reshape(3, 3)
+        local = axes.T @ touch.force
+        return self.gel.indentation(
+            grid.reshape(TAXEL_GRID[1], TAXEL_GRID[0]),
+            touch.normal,
+            (float(local[2]), float(local[1])),
+        )
+
     def tactile_frame(self, sensor: str) -> np.ndarray:
         """``(320, 240, 3)`` uint8 BGR DIGIT frame of ``sensor`` now."""
-        adr, n = self.scene.tactile_adr[sensor]
-        grid = self.data.sensordata[adr : adr + TAXEL_GRID[0] * TAXEL_GRID[1]]
-        depth = winkler_depth(
-            grid.reshape(TAXEL_GRID[1], TAXEL_GRID[0]),
-            self.touch()[sensor].normal,
-            area=_TAXEL_AREA,
-        )
-        return self._shaders[sensor].render(depth)
+        return self._shaders[sensor].render(self.gel_depth(sensor))
 
     # ------------------------------------------------------------------ internals
     def _write_ctrl(self, action: np.ndarray) -> None:
