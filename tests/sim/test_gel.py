@@ -110,7 +110,9 @@ def test_foundation_carries_the_force() -> None:
     gel = GelModel()
     for force in (0.5, 6.0, 30.0):
         depth = gel.indentation(PLATE, force)
-        assert float(np.clip(depth, 0, None).sum()) * gel.stiffness * gel.taxel_area == pytest.approx(force, 1e-4)
+        assert float(
+            np.clip(depth, 0, None).sum()
+        ) * gel.stiffness * gel.taxel_area == pytest.approx(force, 1e-4)
     assert not gel.indentation(PLATE, 0.0).any()
     assert not gel.indentation(np.zeros_like(PLATE), 5.0).any()
 

@@ -181,4 +181,3 @@ class DigitShader:
         # Adding into uint8 saturates at 0 and 255.
         out[y0:y1, x0:x1] = cv2.add(change, self._bank_f32[pick][y0:y1, x0:x1], dtype=cv2.CV_8U)
         return out
-

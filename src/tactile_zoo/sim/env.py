@@ -136,6 +136,11 @@ class SimStation:
         mode: ``"fast"`` only; the libfranka-protocol server mode is
             :class:`tactile_zoo.sim.server.SimServer`.
         clock: ``"sim"`` or ``"host"`` time (see the module docstring).
+        grasp_at_start: For tasks that start with an object in hand: ``False`` (default)
+            starts with the fingers open around the object, which floats there (gravity
+            compensated) until both gels hold it, so the first frames are blank, no-contact
+            DIGIT frames for the background (the policy or expert closes the hand); ``True``
+            starts with it already grasped (the server mode's hand-over).
     """
 
     def __init__(
@@ -149,6 +154,7 @@ class SimStation:
         fidelity: str = "fast",
         mode: str = "fast",
         clock: str = "sim",
+        grasp_at_start: bool = False,
     ) -> None:
         if mode not in MODES:
             hint = " (server mode: tactile_zoo.sim.server.SimServer)" if mode == "server" else ""
@@ -203,6 +209,9 @@ class SimStation:
         self._touch: dict[str, GelTouch] | None = None
         self._obs: dict[str, Any] | None = None
         self.episode_seed = seed
+        self.grasp_at_start = grasp_at_start
+        # The in-hand object's body while it floats between the open fingers.
+        self._floating: int | None = None
 
     # ------------------------------------------------------------------ Station protocol
     def reset(self, seed: int | None = None) -> Observation:
@@ -217,6 +226,9 @@ class SimStation:
         mj.mj_resetData(model, data)
         data.qpos[scene.arm_qpos] = HOME_Q
         data.qpos[scene.finger_qpos] = GRIPPER_MAX / 2
+        if self._floating is not None:  # an episode that ended before the grasp
+            model.body_gravcomp[self._floating] = 0.0
+            self._floating = None
         self.task.reset(scene, data, rng)
         self._action = np.array([*HOME_Q, GRIPPER_MAX])
         start = self.task.in_hand_start(scene)
@@ -247,7 +259,9 @@ class SimStation:
         self._write_ctrl(self._action)
         self._step_physics(SUBSTEPS)
         self._touch, self._obs = None, None
-        self.task.update(self.scene, self.data, self.touch())
+        touch = self.touch()
+        self._release_when_held(touch)
+        self.task.update(self.scene, self.data, touch)
 
     def hold(self) -> None:
         """Keep the current joint positions and finger opening as the targets."""
@@ -334,17 +348,48 @@ class SimStation:
         mj.mj_step(model, self.data)
 
     def _start_in_hand(self, tcp: np.ndarray, width: float) -> None:
-        # The arm at ``tcp`` (IK from home), the object between the fingertips, then 0.3 s
-        # of physics to let the fingers close on it.
+        # The arm at ``tcp`` (IK from home) and the object between the fingertips. Grasped at
+        # start: 0.3 s of physics let the fingers close on it. Otherwise the fingers stay
+        # open and the object floats, gravity compensated, until both gels hold it
+        # (_release_when_held), so the episode's first frames touch nothing.
         from .ik import TcpIK
 
         q = TcpIK(self.scene).solve(np.array(HOME_Q), tcp)
         self.data.qpos[self.scene.arm_qpos] = q
         self._mj.mj_forward(self.model, self.data)
         self.task.place_in_hand(self.data, self.data.site_xpos[self.scene.tcp_site].copy())
-        self._action = np.array([*q, width])
+        body = self.task.in_hand_body()
+        if self.grasp_at_start or body is None:
+            self._action = np.array([*q, width])
+            self._write_ctrl(self._action)
+            self._step_physics(int(0.3 / self.model.opt.timestep))
+            return
+        self.model.body_gravcomp[body] = 1.0
+        self._floating = body
+        self._action = np.array([*q, GRIPPER_MAX])
         self._write_ctrl(self._action)
-        self._step_physics(int(0.3 / self.model.opt.timestep))
+        # Lower it out of any contact (the hand's own collision mesh above the gels would push
+        # the floating object about; grasped, it slides down the same way).
+        model, data = self.model, self.data
+        z = int(model.jnt_qposadr[model.body_jntadr[body]]) + 2
+        for _ in range(40):
+            self._mj.mj_forward(model, data)
+            pairs = data.contact.geom[: data.ncon]
+            if not (model.geom_bodyid[pairs] == body).any():
+                break
+            data.qpos[z] -= 5e-4
+
+    #: Normal force (N) on each gel at which a floating in-hand object counts as held.
+    RELEASE_FORCE = 2.0
+
+    def _release_when_held(self, touch: dict[str, GelTouch]) -> None:
+        body = self._floating
+        if body is None:
+            return
+        geoms = set(np.nonzero(self.model.geom_bodyid == body)[0].tolist())
+        if all(t.normal >= self.RELEASE_FORCE and geoms & t.geoms for t in touch.values()):
+            self.model.body_gravcomp[body] = 0.0
+            self._floating = None
 
     def _stamp(self) -> int:
         return self.clock.now_ns()

@@ -19,10 +19,11 @@ from typing import Any
 import numpy as np
 
 from ..rollout.station import Observation
+from ..transforms import DEFAULT_NUM_BACKGROUND_FRAMES
 from .env import SimStation
 from .ik import TcpIK
 from .scene import GRIPPER_MAX
-from .tasks import PressHold, TouchSqueeze, Wipe
+from .tasks import GRIP_STEPS, PressHold, TouchSqueeze, Wipe
 
 #: Largest TCP move per control step (m): 0.18 m/s at 30 Hz.
 FAST = 0.006
@@ -59,6 +60,27 @@ class _Expert:
         self._t += 1
         self._phase_t += 1
         return np.array([*self._q, float(np.clip(self._grip, 0.0, GRIPPER_MAX))])
+
+    def _starts_open(self) -> bool:
+        """An in-hand task whose object floats between the open fingers: the script first
+        waits out the blank frames, then grips (:data:`~tactile_zoo.sim.tasks.GRIP_STEPS`)."""
+        st = self.station
+        return st.task.in_hand_body() is not None and st.action[7] >= GRIPPER_MAX - 1e-9
+
+    def _grasp(self, width: float) -> np.ndarray:
+        """One step of the blank-then-grip opening; ``phase`` ends as ``"start"``."""
+        if self._phase == "blank":
+            if self._phase_t >= DEFAULT_NUM_BACKGROUND_FRAMES - 1:
+                self._set("grip")
+        else:
+            self._grip = max(width, self._grip - 0.005)
+            if self._phase_t >= GRIP_STEPS - DEFAULT_NUM_BACKGROUND_FRAMES - 1:
+                self._set("start")
+                self._baseline = self._press_z()
+        return self._action()
+
+    def _press_z(self) -> float:
+        return float(sum(t.force[2] for t in self.station.touch().values()))
 
 
 class SqueezeExpert(_Expert):
@@ -124,14 +146,15 @@ class PressExpert(_Expert):
         super().reset(obs)
         self._baseline = self._press_z()
         self._settled = 0
-
-    def _press_z(self) -> float:
-        return float(sum(t.force[2] for t in self.station.touch().values()))
+        if self._starts_open():
+            self._set("blank")
 
     def __call__(self, obs: Observation) -> np.ndarray:
         st = self.station
         task = st.task
         assert isinstance(task, PressHold)
+        if self._phase in ("blank", "grip"):
+            return self._grasp(task.HOLD_WIDTH)
         target_f = float(np.mean(task.window))
         peg_bottom = st.data.xpos[task._peg_body][2] - task.PEG[2]
         gap = peg_bottom - task.TOP
@@ -185,9 +208,8 @@ class WipeExpert(_Expert):
         self._settled = 0
         self._row = 0
         self._touched = False
-
-    def _press_z(self) -> float:
-        return float(sum(t.force[2] for t in self.station.touch().values()))
+        if self._starts_open():
+            self._set("blank")
 
     def _depth_step(self, target_f: float) -> float:
         """The TCP height for this step: force feedback with touch, a fixed depth blind."""
@@ -208,6 +230,8 @@ class WipeExpert(_Expert):
         st = self.station
         task = st.task
         assert isinstance(task, Wipe)
+        if self._phase in ("blank", "grip"):
+            return self._grasp(task.HOLD_WIDTH)
         target_f = float(np.mean(task.window))
         stain = task.stain_xy()
         x0, x1 = stain[0] - task.STAIN[0], stain[0] + task.STAIN[0]

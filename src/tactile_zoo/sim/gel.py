@@ -137,7 +137,10 @@ class GelModel:
             ds_rows, ds_cols = np.gradient(s, *self._pitch)
             d = np.clip(d - 0.5 * self.thickness * (u[0] * ds_rows + u[1] * ds_cols), 0.0, None)
         spread = cv2.GaussianBlur(
-            d, (0, 0), sigmaX=self.lip_width / self._pitch[1], sigmaY=self.lip_width / self._pitch[0]
+            d,
+            (0, 0),
+            sigmaX=self.lip_width / self._pitch[1],
+            sigmaY=self.lip_width / self._pitch[0],
         )
         # The lip rises where nothing presses, at most up to the object's surface.
         room = np.where(np.isfinite(gap), np.clip(gap - delta, 0.0, None), np.inf)

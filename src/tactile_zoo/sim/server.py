@@ -69,7 +69,7 @@ def _scene_simulator(task: Task, seed: int) -> Any:
     mj = import_mujoco()
     # The episode's start exactly as fast mode makes it for this seed (placement, hidden
     # parameters, an in-hand object settled between the closed fingers), then handed over.
-    station = SimStation(task, cameras=(), tactile=False)
+    station = SimStation(task, cameras=(), tactile=False, grasp_at_start=True)
     station.reset(seed=seed)
     scene, model, data = station.scene, station.model, station.data
     touch = station.touch()

@@ -29,6 +29,10 @@ from ._gl import import_mujoco
 from .physics import GelTouch, contact_normal
 from .scene import TABLE_CENTRE, Scene
 
+#: Control steps an in-hand task's episode gives to the grasp before its script: the fingers
+#: start open around the floating object for the 50 blank frames the tactile background is
+#: averaged from (``num_background_frames``), then close on it.
+GRIP_STEPS = 70
 #: The five stages, in order.
 STAGES = ("initialisation", "grasp", "task_attempt", "task_completion", "task_termination")
 
@@ -80,6 +84,10 @@ class Task:
     def place_in_hand(self, data: Any, tcp: np.ndarray) -> None:
         """Put the in-hand object between the fingertips at ``tcp`` (tasks whose
         :meth:`in_hand_start` is not ``None``)."""
+
+    def in_hand_body(self) -> int | None:
+        """The body :meth:`place_in_hand` places (``None``: no in-hand start)."""
+        return None
 
     def _held(
         self, scene: Scene, data: Any, touch: dict[str, GelTouch], body: int, geom: int
@@ -242,7 +250,7 @@ class PressHold(Task):
 
     stiffness: tuple[float, float] = (500.0, 2000.0)
     window: tuple[float, float] = (6.0, 8.0)
-    horizon: int = 200
+    horizon: int = 200 + GRIP_STEPS
     jitter: float = 0.03
     name: str = field(init=False, default="PressHold")
 
@@ -318,6 +326,9 @@ class PressHold(Task):
     def place_in_hand(self, data: Any, tcp: np.ndarray) -> None:
         data.qpos[self._peg_qadr : self._peg_qadr + 7] = [*tcp, 1, 0, 0, 0]
 
+    def in_hand_body(self) -> int:
+        return self._peg_body
+
     def platen_xy(self, scene: Scene) -> np.ndarray:
         return scene.model.body_pos[self._base, :2].copy()
 
@@ -360,7 +371,7 @@ class Wipe(Task):
     """
 
     window: tuple[float, float] = (3.0, 9.0)
-    horizon: int = 160
+    horizon: int = 160 + GRIP_STEPS
     coverage: float = 0.9
     crush: float = 15.0
     jitter: float = 0.04
@@ -449,6 +460,9 @@ class Wipe(Task):
 
     def place_in_hand(self, data: Any, tcp: np.ndarray) -> None:
         data.qpos[self._sponge_qadr : self._sponge_qadr + 7] = [*tcp, 1, 0, 0, 0]
+
+    def in_hand_body(self) -> int:
+        return self._sponge_body
 
     def stain_xy(self) -> np.ndarray:
         """The stain's centre on the board (what the cameras show)."""
