@@ -8,6 +8,7 @@ import subprocess
 import sys
 import textwrap
 import threading
+import time
 
 import pytest
 
@@ -37,6 +38,22 @@ def test_a_second_signal_during_clean_up_is_ignored() -> None:
             signal.sigtimedwait([], 0.01)
             cleaned = True
     assert cleaned
+
+
+def test_a_signal_dropped_by_a_finalizer_is_delivered_again() -> None:
+    # An exception raised in a weakref callback or __del__ is printed and dropped by Python;
+    # the signal handler can run there (h5py and tqdm run finalizers at any time).
+    class Finalized:
+        def __del__(self) -> None:
+            os.kill(os.getpid(), signal.SIGTERM)
+            signal.sigtimedwait([], 0.01)  # the handler raises here, inside the finalizer
+
+    hook = sys.unraisablehook
+    with pytest.raises(TerminationSignal), terminate_as_interrupt():
+        Finalized()  # dropped at once: __del__ runs, its TerminationSignal is swallowed
+        for _ in range(1000):
+            time.sleep(0.001)  # ordinary code, where the redelivered signal must surface
+    assert sys.unraisablehook is hook
 
 
 def test_nested_blocks_restore_the_outer_handler() -> None:

@@ -13,6 +13,12 @@ raises: a second one arriving during that clean-up is logged and ignored, since 
 clean-up would cause exactly the damage it exists to prevent (the manager's SIGKILL still ends
 the process when its patience runs out).
 
+A signal can arrive while Python runs a finalizer (``__del__``, a weakref callback: h5py and
+tqdm run them at any time), where an exception is not raised but printed as "Exception ignored"
+and dropped; the interrupt would then be lost. The block therefore also watches
+``sys.unraisablehook``: a :class:`TerminationSignal` dropped there is delivered again, so it
+surfaces in ordinary code a few bytecodes later.
+
 This module imports nothing from the package (core layer).
 """
 
@@ -20,7 +26,9 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import signal
+import sys
 import threading
 from collections.abc import Iterator
 from types import FrameType
@@ -60,8 +68,16 @@ def terminate_as_interrupt(
         return
     raised = False
 
+    def redeliver(signum: int) -> None:
+        timer = threading.Timer(0.01, os.kill, (os.getpid(), signum))
+        timer.daemon = True
+        timer.start()
+
     def handle(signum: int, frame: FrameType | None) -> None:
         nonlocal raised
+        if frame is not None and frame.f_code is unraisable.__code__:
+            redeliver(signum)  # inside the hook below, a raise would be dropped too
+            return
         if raised:
             logger.warning(
                 "%s received again while cleaning up; ignored", signal.Signals(signum).name
@@ -70,9 +86,24 @@ def terminate_as_interrupt(
         raised = True
         raise TerminationSignal(signum)
 
+    def unraisable(info: sys.UnraisableHookArgs) -> None:
+        nonlocal raised
+        if isinstance(info.exc_value, TerminationSignal) and info.exc_value.signum in previous:
+            # Raised inside a finalizer and dropped there: deliver it again, from another
+            # thread (signal.raise_signal would run the handler here, inside the hook, where
+            # its exception would be dropped too); the main thread takes it at its next check.
+            raised = False
+            redeliver(info.exc_value.signum)
+            return
+        previous_hook(info)
+
     previous = {sig: signal.signal(sig, handle) for sig in signals}
+    previous_hook = sys.unraisablehook
+    sys.unraisablehook = unraisable
     try:
         yield
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
+        if sys.unraisablehook is unraisable:
+            sys.unraisablehook = previous_hook

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import cv2
 import pytest
@@ -70,3 +71,44 @@ def test_record_then_eval(tmp_path, capsys) -> None:
     # 16 steps are too few to finish: no episode reaches the last stage.
     assert report["stages"]["task_termination"]["count"] == 0
     assert len({e["seed"] for e in report["per_episode"]}) == 2
+
+
+@pytest.mark.slow
+def test_a_sigterm_to_sim_record_flags_the_episode_and_exits_as_interrupted(tmp_path) -> None:
+    # `docker stop` or a SLURM pre-emption sends SIGTERM: the same clean-up as Ctrl-C.
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import h5py
+
+    import tactile_zoo
+
+    demos = tmp_path / "demos"
+    argv = [sys.executable, "-m", "tactile_zoo.cli", "sim", "record", "--task", "PressHold"]
+    argv += ["--episodes", "1", "--out", str(demos), "--camera-hw", "24", "32"]
+    env = {**os.environ, "PYTHONPATH": str(Path(tactile_zoo.__file__).parents[1])}
+    env["OMP_NUM_THREADS"] = "1"
+    child = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    partial = demos / "episode_000000.hdf5.partial"
+    try:
+        deadline = time.monotonic() + 120
+        while not partial.exists():
+            assert child.poll() is None, child.communicate()[1].decode()[-2000:]
+            assert time.monotonic() < deadline, "sim record never started its episode"
+            time.sleep(0.05)
+        time.sleep(1.0)  # a few steps written
+        child.send_signal(signal.SIGTERM)
+        _, err = child.communicate(timeout=60)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    assert child.returncode == 130, err.decode()[-2000:]
+    assert "Traceback" not in err.decode()
+    with h5py.File(partial, "r") as f:
+        assert f.attrs["interrupted"]
+        assert f.attrs["interrupted_by"] == "TerminationSignal: received SIGTERM"
+    assert not (demos / "episode_000000.hdf5").exists()
