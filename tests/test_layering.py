@@ -2,8 +2,8 @@
 
 Layers, lowest first (a module may import its own layer and the ones below):
 
-0. core: constants, protocols, registry, hub, validation, components, assets, pos_embed,
-   config_files, signals.
+0. core: constants, protocols, registry, hub, validation, assets, pos_embed, config_files,
+   signals.
 1. components: encoders.*, fusion.*, transforms, data.*. Inside the layer, data.* stands on core
    alone (it is the storage format every other part reads), and fusion must not import data:
    a fusion combines features, it does not know where episodes come from.
@@ -34,20 +34,19 @@ from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
 
+from tactile_zoo.training.registry import BUILTIN_TASKS
+
 # Tasks of the training runtime: they import the runtime, never the reverse. A name covers a
-# task package and its submodules too.
-TASK_MODULES = frozenset(
+# task package and its submodules too. The modules that register tasks come from the one task
+# table (tactile_zoo.training.registry); the others are helpers only tasks use.
+TASK_HELPER_MODULES = frozenset(
     {
-        "tactile_zoo.training.act",
-        "tactile_zoo.training.clip",
-        "tactile_zoo.training.sarl",
         "tactile_zoo.training.sarl_losses",
         "tactile_zoo.training.views",
-        "tactile_zoo.training.unit",
-        "tactile_zoo.training.dino",
         "tactile_zoo.training.encoder_task",
     }
 )
+TASK_MODULES = frozenset(BUILTIN_TASKS.values()) | TASK_HELPER_MODULES
 
 ROOT = "tactile_zoo"
 LAYERS = ("core", "components", "observation", "act", "training", "stations", "top")
@@ -60,7 +59,6 @@ CLASSIFICATION: dict[str, str] = {
     "tactile_zoo.registry": "core",
     "tactile_zoo.hub": "core",
     "tactile_zoo.validation": "core",
-    "tactile_zoo.components": "core",
     "tactile_zoo.assets": "core",
     "tactile_zoo.pos_embed": "core",
     "tactile_zoo.config_files": "core",
@@ -341,6 +339,18 @@ def test_imports_point_down_the_layers() -> None:
 def test_no_import_cycles() -> None:
     cycles = check(package_graph()).cycles
     assert not cycles, _fail_message("import cycles", cycles)
+
+
+def test_every_classified_name_is_a_module() -> None:
+    # A stale entry (a module since renamed or removed) would classify nothing, and silently
+    # cover a new module that reuses the name.
+    modules = set(package_graph().modules)
+    stale = sorted(
+        name
+        for name in [*CLASSIFICATION, *TASK_MODULES]
+        if not any(m == name or m.startswith(name + ".") for m in modules)
+    )
+    assert not stale, f"classified in tests/test_layering.py but not under src/: {stale}"
 
 
 def test_task_modules_are_training_modules() -> None:

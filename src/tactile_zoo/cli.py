@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import difflib
 import itertools
 import json
 import logging
@@ -23,7 +22,6 @@ from .signals import terminate_as_interrupt
 
 if TYPE_CHECKING:
     from .protocols import InputSpec
-    from .training import TrainingTask
 
 
 def _write(text: str) -> None:
@@ -147,35 +145,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-#: Task name (``task:`` in a training config) -> ``module:class`` of its TrainingTask.
-TASKS: dict[str, str] = {
-    "act": "tactile_zoo.training.act:ACTTask",
-    "clip_r": "tactile_zoo.training.clip:CLIPRTask",
-    "clip_t": "tactile_zoo.training.clip:CLIPTTask",
-    "sarl": "tactile_zoo.training.sarl:SARLTask",
-    "unit": "tactile_zoo.training.unit:UniTTask",
-    "sparsh": "tactile_zoo.training.dino:DINOTask",
-}
-
-
-def task_class(name: object) -> type[TrainingTask]:
-    """The :class:`~tactile_zoo.training.TrainingTask` subclass of a task name."""
-    import importlib
-
-    from .config_files import ConfigError
-
-    if name is None:
-        raise ConfigError(f"task: required (one of {', '.join(TASKS)})", field="task")
-    if not isinstance(name, str) or name not in TASKS:
-        close = difflib.get_close_matches(str(name), TASKS, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise ConfigError(
-            f"task: expected one of {', '.join(TASKS)}, got {name!r}{hint}", field="task"
-        )
-    module, cls = TASKS[name].split(":")
-    return getattr(importlib.import_module(module), cls)
-
-
 def train_from_config(values: dict[str, object], overrides: Sequence[str] = ()) -> object:
     """Run a training config mapping (``task`` + runtime + task fields); returns the FitResult.
 
@@ -185,9 +154,10 @@ def train_from_config(values: dict[str, object], overrides: Sequence[str] = ()) 
     from .config_files import apply_overrides
     from .training import fit
     from .training.config import split_config
+    from .training.registry import TRAINING_TASKS
 
     values = apply_overrides(values, overrides)
-    cls = task_class(values.pop("task", None))
+    cls = TRAINING_TASKS.get(values.pop("task", None))
     run, task_config = split_config(values, cls.config_class)
     return fit(cls(task_config), run)
 
@@ -445,10 +415,12 @@ def make_parser() -> argparse.ArgumentParser:
         help="ACT training steps (0 skips the ACT part)",
     )
     demo.set_defaults(func=cmd_demo)
+    from .training.registry import TRAINING_TASKS
+
     train = command(
         "train",
-        "run a training config: act, clip_r, clip_t, sarl, unit or sparsh (torchrun for "
-        "DDP); the same command on the same output_dir resumes",
+        f"run a training config, whose task is one of {', '.join(TRAINING_TASKS.names())} "
+        "(torchrun for DDP); the same command on the same output_dir resumes",
     )
     train.add_argument(
         "config",

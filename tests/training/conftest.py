@@ -18,12 +18,12 @@ import pytest
 import torch
 from torch.utils.data import default_collate
 
-from tactile_zoo.cli import task_class
 from tactile_zoo.data import Episode, write_episode
 from tactile_zoo.data.synthetic import digit_contact_frames
 from tactile_zoo.training import RunConfig
 from tactile_zoo.training.config import split_config
 from tactile_zoo.training.encoder_task import EncoderPretrainTask, PretrainObjective
+from tactile_zoo.training.registry import TRAINING_TASKS
 
 T = 24
 SENSORS = ("left", "right")
@@ -96,7 +96,7 @@ def tiny_pretrain_task(
     """``(task, run)`` of :func:`tiny_pretrain_config` on ``episodes`` (default
     :func:`tiny_pretrain_episodes`): ``fit(*tiny_pretrain_task("sarl", tmp_path / "a"))``."""
     values = tiny_pretrain_config(name, output_dir, **overrides)
-    cls = task_class(values.pop("task"))
+    cls = TRAINING_TASKS.get(values.pop("task"))
     run, config = split_config(values, cls.config_class)
     episodes = tiny_pretrain_episodes() if episodes is None else episodes
     return cls(config, episodes=episodes), run

@@ -15,6 +15,7 @@ from torch.utils.data import Dataset
 from tactile_zoo.data.samplers import EpochSampler
 from tactile_zoo.training import RunConfig, TrainingTask, fit, latest_checkpoint
 from tactile_zoo.training.config import split_config
+from tactile_zoo.training.registry import BUILTIN_TASKS
 
 
 @dataclass
@@ -176,7 +177,7 @@ def test_missing_logger_extra_names_it(tmp_path: Path, monkeypatch: pytest.Monke
 
 # --------------------------------------------------------------------------- every task
 
-TASKS = ("act", "clip_r", "clip_t", "sarl", "unit", "sparsh")
+TASKS = tuple(BUILTIN_TASKS)
 # A task field per task whose change must refuse a resume.
 TASK_FIELD = {
     "act": ("num_background_frames", 5),

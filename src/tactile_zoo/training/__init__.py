@@ -1,17 +1,10 @@
 """The training runtime and its tasks.
 
-One loop (:func:`fit`) drives every training job; a job is a :class:`TrainingTask`:
-
-========  =============================================  ==================================
-task      module                                         trains
-========  =============================================  ==================================
-act       :mod:`tactile_zoo.training.act`                an ACT policy
-clip_r    :mod:`tactile_zoo.training.clip`               CLIP-R tactile projection
-clip_t    :mod:`tactile_zoo.training.clip`               CLIP-T tactile projection
-sarl      :mod:`tactile_zoo.training.sarl`               SARL encoder from scratch
-unit      :mod:`tactile_zoo.training.unit`               UniT VQGAN adaptation
-sparsh    :mod:`tactile_zoo.training.dino`               Sparsh DINO adaptation
-========  =============================================  ==================================
+One loop (:func:`fit`) drives every training job; a job is a :class:`TrainingTask`.
+The task names (``task:`` in a config file) are those of
+:data:`~tactile_zoo.training.registry.TRAINING_TASKS`, the one table of them
+(``tactile-zoo train --help`` lists it); a task module adds one with the
+:func:`~tactile_zoo.training.registry.register_task` decorator.
 
 From the command line, ``tactile-zoo train CONFIG [--set key=value ...]``; from Python::
 
@@ -22,7 +15,16 @@ From the command line, ``tactile-zoo train CONFIG [--set key=value ...]``; from 
 
 from .checkpoint import latest_checkpoint
 from .config import RunConfig
+from .registry import TRAINING_TASKS, register_task
 from .runtime import FitResult, fit
 from .task import TrainingTask
 
-__all__ = ["FitResult", "RunConfig", "TrainingTask", "fit", "latest_checkpoint"]
+__all__ = [
+    "TRAINING_TASKS",
+    "FitResult",
+    "RunConfig",
+    "TrainingTask",
+    "fit",
+    "latest_checkpoint",
+    "register_task",
+]

@@ -40,6 +40,7 @@ from ..observation import DEFAULT_VISION_BACKBONE, build, refuse_random_frozen
 from ..transforms import for_encoder
 from .config import check_component
 from .distributed import DistContext
+from .registry import register_task
 from .task import TrainingTask
 
 
@@ -190,10 +191,10 @@ def build_policy(
     return policy, train_ds, val_ds
 
 
+@register_task("act")
 class ACTTask(TrainingTask):
     """Task ``act`` (see the module docstring)."""
 
-    name = "act"
     config_class = ACTTaskConfig
     config: ACTTaskConfig
 

@@ -53,6 +53,7 @@ from ..transforms import for_encoder
 from ..validation import check_images, check_tensor
 from .config import check_component
 from .distributed import DistContext, gather_with_grad
+from .registry import register_task
 from .task import TrainingTask, episode_sources, weight_decay_groups
 
 if TYPE_CHECKING:
@@ -609,15 +610,15 @@ class CLIPTask(TrainingTask):
             self.data.close()
 
 
+@register_task("clip_r")
 class CLIPRTask(CLIPTask):
     """Task ``clip_r``: random cross-trajectory batches (paper: 256)."""
 
-    name = "clip_r"
     default_batch_size = 256
 
 
+@register_task("clip_t")
 class CLIPTTask(CLIPTask):
     """Task ``clip_t``: time-aware one-trajectory-per-task batches (paper: 32)."""
 
-    name = "clip_t"
     default_batch_size = 32

@@ -39,6 +39,7 @@ from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
 from .encoder_task import EncoderPretrainTask, PretrainObjective, ema_update
+from .registry import register_task
 
 
 @dataclass
@@ -281,6 +282,7 @@ class DINOObjective(PretrainObjective):
         )
 
 
+@register_task("sparsh")
 class DINOTask(EncoderPretrainTask):
     """Task ``sparsh``: DINO continuation from the released weights (or ``init``).
 
@@ -288,7 +290,6 @@ class DINOTask(EncoderPretrainTask):
     the hub weights are not fetched.
     """
 
-    name = "sparsh"
     encoders = ("sparsh", "sparsh_small", "sparsh_base")
     objective_config_class = DINOObjectiveConfig
 

@@ -30,6 +30,7 @@ from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
 from .encoder_task import EncoderPretrainTask, PretrainObjective, ema_update
+from .registry import register_task
 from .sarl_losses import (
     PrototypeDistributionLoss,
     RegionAffinityLoss,
@@ -220,10 +221,10 @@ class SARLObjective(PretrainObjective):
         )
 
 
+@register_task("sarl")
 class SARLTask(EncoderPretrainTask):
     """Task ``sarl``: SARL from scratch (or continued from ``init``, a SARL checkpoint)."""
 
-    name = "sarl"
     encoders = ("sarl",)
     objective_config_class = SARLObjectiveConfig
 

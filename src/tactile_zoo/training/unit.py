@@ -51,6 +51,7 @@ from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
 from .encoder_task import EncoderPretrainTask, PretrainObjective
+from .registry import register_task
 
 logger = logging.getLogger(__name__)
 
@@ -256,10 +257,10 @@ class UniTObjective(PretrainObjective):
         logger.info("loaded VQGAN weights from %s", path)
 
 
+@register_task("unit")
 class UniTTask(EncoderPretrainTask):
     """Task ``unit``: fine-tune the VQGAN from ``init`` (UniT's released ``.ckpt``)."""
 
-    name = "unit"
     encoders = ("unit",)
     objective_config_class = UniTObjectiveConfig
 
