@@ -35,6 +35,7 @@ import logging
 import math
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,7 +46,7 @@ from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
 from ..config_files import to_plain
-from ..constants import CHECKPOINT_MODEL_DIR, EXPORT_DIR, METRICS_FILE, RUN_CONFIG_FILE
+from ..constants import CHECKPOINT_MODEL_DIR, EXPORT_DIR, RUN_CONFIG_FILE
 from ..data.samplers import ShardedBatchSampler
 from ..hub import CheckpointFormatError
 from ..signals import terminate_as_interrupt
@@ -66,6 +67,7 @@ from .checkpoint import (
     write_export,
 )
 from .config import RunConfig, check_same_settings
+from .sinks import MetricSinks
 from .speed import build_adamw, compile_model, folded_frozen_batchnorm, to_channels_last
 from .task import TrainingTask
 
@@ -173,60 +175,6 @@ def shard_generator(seed: int, step: int, shard: int) -> torch.Generator:
     return torch.Generator().manual_seed(mixed)
 
 
-# --------------------------------------------------------------------------- metric sinks
-
-
-class _Sinks:
-    """``metrics.jsonl`` + ``logging`` (+ TensorBoard / W&B when asked for), rank 0 only."""
-
-    def __init__(self, run: RunConfig, output_dir: Path, settings: dict[str, Any]) -> None:
-        self.path = output_dir / METRICS_FILE
-        self.tb: Any = None
-        self.wandb: Any = None
-        if "tensorboard" in run.loggers:
-            try:
-                from torch.utils.tensorboard import SummaryWriter
-            except ImportError as err:
-                raise ImportError(
-                    "loggers: tensorboard needs the extra: pip install 'tactile-zoo[tensorboard]'"
-                ) from err
-            self.tb = SummaryWriter(str(output_dir / "tensorboard"))
-        if "wandb" in run.loggers:
-            try:
-                import wandb
-            except ImportError as err:
-                raise ImportError(
-                    "loggers: wandb needs the extra: pip install 'tactile-zoo[wandb]'"
-                ) from err
-            self.wandb = wandb.init(
-                project=run.wandb_project, dir=str(output_dir), config=settings, resume="allow"
-            )
-
-    def write(self, rows: list[dict[str, float]]) -> None:
-        with self.path.open("a") as f:
-            f.writelines(json.dumps(r) + "\n" for r in rows)
-        for row in rows:
-            step = int(row["step"])
-            if self.tb is not None:
-                for k, v in row.items():
-                    if k != "step":
-                        self.tb.add_scalar(k, v, step)
-            if self.wandb is not None:
-                self.wandb.log({k: v for k, v in row.items() if k != "step"}, step=step)
-        last = rows[-1]
-        logger.info(
-            "step %d: %s",
-            int(last["step"]),
-            " ".join(f"{k} {v:.5g}" for k, v in last.items() if k != "step"),
-        )
-
-    def close(self) -> None:
-        if self.tb is not None:
-            self.tb.close()
-        if self.wandb is not None:
-            self.wandb.finish()
-
-
 # --------------------------------------------------------------------------- the loop
 
 
@@ -271,288 +219,372 @@ def fit(task: TrainingTask, run: RunConfig) -> FitResult:
     with terminate_as_interrupt():
         ctx = distributed.setup(run.device)
         try:
-            # Holds what _fit changes on the task only while it trains (the live BatchNorm fold).
+            # Holds what the run changes on the task only while it trains (the live BatchNorm
+            # fold).
             with contextlib.ExitStack() as while_training:
-                return _fit(task, run, ctx, while_training)
+                return _Run(task, run, ctx).fit(while_training)
         finally:
             task.close()
             ctx.close()
 
 
-def _fit(
-    task: TrainingTask,
-    run: RunConfig,
-    ctx: distributed.DistContext,
-    while_training: contextlib.ExitStack,
-) -> FitResult:
-    output_dir = Path(run.output_dir)
-    batch_size = run.batch_size or task.default_batch_size
-    shards = ctx.world_size * run.grad_accum
-    if batch_size % shards:
-        raise ValueError(
-            f"batch_size {batch_size} must be divisible by world_size * grad_accum "
-            f"({ctx.world_size} * {run.grad_accum} = {shards})"
+class _Run:
+    """One call of :func:`fit`, in named phases: :meth:`restore` (read and check the
+    checkpoint), :meth:`build` (models, optimiser, precision), :meth:`load_state`, :meth:`data`
+    (the sharded loader), :meth:`open_outputs`, then :meth:`step` per step with :meth:`flush`
+    (metrics) and :meth:`checkpoint`, and :meth:`finish` (the export).
+
+    The order of the phases is part of the exact-resume contract: every RNG draw (seeding, the
+    task's setup, the loader) happens at the same point in a straight and a resumed run.
+    """
+
+    def __init__(self, task: TrainingTask, run: RunConfig, ctx: distributed.DistContext) -> None:
+        self.task, self.run, self.ctx = task, run, ctx
+        self.output_dir = Path(run.output_dir)
+        self.export_dir = self.output_dir / EXPORT_DIR
+        self.batch_size = run.batch_size or task.default_batch_size
+        shards = ctx.world_size * run.grad_accum
+        if self.batch_size % shards:
+            raise ValueError(
+                f"batch_size {self.batch_size} must be divisible by world_size * grad_accum "
+                f"({ctx.world_size} * {run.grad_accum} = {shards})"
+            )
+        self.settings = {"task": task.name, "run": to_plain(run), "config": to_plain(task.config)}
+        self.resume_from: Path | None = None
+        self.state: dict[str, Any] | None = None
+        self.start = 0
+        self.completed = 0
+        self.saved = -1  # the step whose checkpoint exists
+        self.sinks: MetricSinks | None = None
+        self.losses: list[float] = []
+        self.history: list[dict[str, float]] = []
+        self.validation: dict[int, dict[str, float]] = {}
+        # Rows of completed steps not yet reduced across ranks and written (see flush).
+        self.pending: list[tuple[int, torch.Tensor, list[str]]] = []
+        self.extra: dict[int, dict[str, float]] = {}
+
+    def fit(self, while_training: contextlib.ExitStack) -> FitResult:
+        self.restore()
+        folded = self.build(while_training)
+        self.load_state()
+        loader = self.data()
+        self.open_outputs(folded)
+        self.train_steps(loader)
+        return self.finish()
+
+    # ------------------------------------------------------------------ phases before the loop
+
+    def restore(self) -> None:
+        """Find the checkpoint to resume and refuse it before building anything: a changed
+        setting, another world size or nothing left to train is a user error, not a crash."""
+        run, ctx = self.run, self.ctx
+        self.resume_from = _resume_source(run, self.output_dir, ctx)
+        if self.resume_from is None:
+            return
+        state = self.state = load_checkpoint(self.resume_from)
+        allowed = RunConfig.RESUMABLE + self.task.resumable_fields
+        check_same_settings(
+            json.loads(state["settings"]), self.settings, allowed, str(self.resume_from)
         )
-    resume_from = _resume_source(run, output_dir, ctx)
-    export_dir = output_dir / EXPORT_DIR
-    settings = {"task": task.name, "run": to_plain(run), "config": to_plain(task.config)}
-    allowed = RunConfig.RESUMABLE + task.resumable_fields
-    state = None
-    if resume_from is not None:
-        state = load_checkpoint(resume_from)
-        # Refuse before building anything: a changed setting is a user error, not a crash.
-        check_same_settings(json.loads(state["settings"]), settings, allowed, str(resume_from))
         if int(state["world_size"]) != ctx.world_size:
             raise ValueError(
-                f"{resume_from} was written by {state['world_size']} processes, this run has "
-                f"{ctx.world_size}; resume with the same number for an exact resume"
+                f"{self.resume_from} was written by {state['world_size']} processes, this run "
+                f"has {ctx.world_size}; resume with the same number for an exact resume"
             )
         # At the final step without its export (killed while exporting) the run exports.
         done = int(state["step"])
-        if done > run.steps or (done == run.steps and export_complete(export_dir)):
+        if done > run.steps or (done == run.steps and export_complete(self.export_dir)):
             raise ValueError(
-                f"{resume_from} is at step {state['step']} and steps={run.steps}: nothing left "
-                "to train (raise steps to continue)"
+                f"{self.resume_from} is at step {state['step']} and steps={run.steps}: nothing "
+                "left to train (raise steps to continue)"
             )
 
-    seed_everything(run.seed)
-    task.setup(ctx, batch_size=batch_size, seed=run.seed)
-    task.to(ctx.device)
-    if run.channels_last:
-        to_channels_last(task)
-    folded = while_training.enter_context(folded_frozen_batchnorm(task, run.fold_frozen_bn))
-    optimizer = build_adamw(task.param_groups(), **task.optimizer_defaults())
-    params = [p for g in optimizer.param_groups for p in g["params"]]
-    amp_dtype, needs_scaler = resolve_amp(run.amp, ctx.device)
-    scaler = torch.amp.GradScaler(ctx.device.type, enabled=needs_scaler)
-    clip = task.default_grad_clip if run.grad_clip is None else run.grad_clip
+    def build(self, while_training: contextlib.ExitStack) -> int:
+        """Seed, set up the task on its device, the optimiser and the precision; returns how
+        many frozen BatchNorms were folded."""
+        task, run, ctx = self.task, self.run, self.ctx
+        seed_everything(run.seed)
+        task.setup(ctx, batch_size=self.batch_size, seed=run.seed)
+        task.to(ctx.device)
+        if run.channels_last:
+            to_channels_last(task)
+        folded = while_training.enter_context(folded_frozen_batchnorm(task, run.fold_frozen_bn))
+        self.optimizer = build_adamw(task.param_groups(), **task.optimizer_defaults())
+        self.params = [p for g in self.optimizer.param_groups for p in g["params"]]
+        self.amp_dtype, needs_scaler = resolve_amp(run.amp, ctx.device)
+        self.scaler = torch.amp.GradScaler(ctx.device.type, enabled=needs_scaler)
+        self.clip = task.default_grad_clip if run.grad_clip is None else run.grad_clip
+        # Dropout and other in-model noise differ per rank, as they would for different samples.
+        seed_everything(run.seed + 7919 * ctx.rank)
+        return folded
 
-    # Dropout and other in-model noise differ per rank, as they would for different samples.
-    seed_everything(run.seed + 7919 * ctx.rank)
-    start = 0
-    if state is not None:
-        assert resume_from is not None
+    def load_state(self) -> None:
+        """Restore the task, optimiser, scaler and this rank's RNG from the checkpoint."""
+        if self.state is None or self.resume_from is None:
+            return
+        state, resume_from, ctx = self.state, self.resume_from, self.ctx
         try:
-            task.load_training_state(state["task"], resume_from / CHECKPOINT_MODEL_DIR)
+            self.task.load_training_state(state["task"], resume_from / CHECKPOINT_MODEL_DIR)
         except (CheckpointFormatError, FileNotFoundError) as err:
             raise TrainingStateError(
                 f"the model of checkpoint {resume_from} cannot be loaded: {err}",
                 resume_from,
                 previous_checkpoint(resume_from),
             ) from err
-        optimizer.load_state_dict(state["optimizer"])
-        scaler.load_state_dict(state["scaler"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scaler.load_state_dict(state["scaler"])
         set_rng_state(state["rng"][ctx.rank], ctx.device)
-        start = int(state["step"])
+        self.start = self.completed = self.saved = int(state["step"])
         if ctx.is_main:
-            logger.info("resumed from %s at step %d", resume_from, start)
-            if start == run.steps:
+            logger.info("resumed from %s at step %d", resume_from, self.start)
+            if self.start == self.run.steps:
                 logger.warning(
                     "%s is the final step %d but the run has no complete export (killed while "
                     "exporting); writing the export",
                     resume_from,
-                    start,
+                    self.start,
                 )
 
-    model: torch.nn.Module = task
-    if ctx.enabled:
-        model = DistributedDataParallel(
-            task,
-            device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None,
-            find_unused_parameters=task.find_unused_parameters,
-            broadcast_buffers=False,
+    def data(self) -> DataLoader[Any]:
+        """Wrap the task for DDP / compile and build the loader of steps ``start..steps``."""
+        task, run, ctx = self.task, self.run, self.ctx
+        self.model: torch.nn.Module = task
+        if ctx.enabled:
+            self.model = DistributedDataParallel(
+                task,
+                device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None,
+                find_unused_parameters=task.find_unused_parameters,
+                broadcast_buffers=False,
+            )
+        self.step_model = compile_model(self.model, ctx.device) if run.compile else self.model
+        sampler = ShardedBatchSampler(
+            task.step_sampler(),
+            rank=ctx.rank,
+            world_size=ctx.world_size,
+            grad_accum=run.grad_accum,
+            start_step=self.start,
+            end_step=run.steps,
         )
-    step_model = compile_model(model, ctx.device) if run.compile else model
-    sampler = ShardedBatchSampler(
-        task.step_sampler(),
-        rank=ctx.rank,
-        world_size=ctx.world_size,
-        grad_accum=run.grad_accum,
-        start_step=start,
-        end_step=run.steps,
-    )
-    loader = DataLoader(
-        task.dataset(),
-        batch_sampler=sampler,
-        num_workers=run.num_workers,
-        pin_memory=ctx.device.type == "cuda",
-        # A private generator: creating the iterator must not consume the global RNG, whose
-        # state is part of the exact-resume contract.
-        generator=torch.Generator().manual_seed(run.seed),
-    )
-    sinks = None
-    if ctx.is_main:
-        output_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(output_dir / RUN_CONFIG_FILE, json.dumps(settings, indent=2) + "\n")
-        truncate_metrics(output_dir, start)
-        sinks = _Sinks(run, output_dir, settings)
+        return DataLoader(
+            task.dataset(),
+            batch_sampler=sampler,
+            num_workers=run.num_workers,
+            pin_memory=ctx.device.type == "cuda",
+            # A private generator: creating the iterator must not consume the global RNG, whose
+            # state is part of the exact-resume contract.
+            generator=torch.Generator().manual_seed(run.seed),
+        )
+
+    def open_outputs(self, folded: int) -> None:
+        """Rank 0: the run's config file, ``metrics.jsonl`` cut to the resumed step, the sinks."""
+        task, run, ctx = self.task, self.run, self.ctx
+        if not ctx.is_main:
+            return
+        self.output_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(
+            self.output_dir / RUN_CONFIG_FILE, json.dumps(self.settings, indent=2) + "\n"
+        )
+        truncate_metrics(self.output_dir, self.start)
+        self.sinks = MetricSinks(run, self.output_dir, self.settings)
         logger.info(
             "training %s: steps %d..%d, global batch %d (%d process(es) x %d micro-batch(es)), "
             "device %s, amp %s, channels_last %s, %d frozen BatchNorms folded, compile %s, "
             "%.2fM trainable parameters",
             task.describe(),
-            start + 1,
+            self.start + 1,
             run.steps,
-            batch_size,
+            self.batch_size,
             ctx.world_size,
             run.grad_accum,
             ctx.device,
-            amp_dtype or "off",
+            self.amp_dtype or "off",
             run.channels_last,
             folded,
             run.compile,
-            sum(p.numel() for p in params) / 1e6,
+            sum(p.numel() for p in self.params) / 1e6,
         )
 
-    losses: list[float] = []
-    history: list[dict[str, float]] = []
-    validation: dict[int, dict[str, float]] = {}
-    pending: list[tuple[int, torch.Tensor, list[str]]] = []
-    extra: dict[int, dict[str, float]] = {}
+    # ------------------------------------------------------------------ the loop
 
-    def flush() -> None:
-        if not pending:
+    def train_steps(self, loader: DataLoader[Any]) -> None:
+        """Steps ``start..steps``, each followed by :meth:`after_step`; Ctrl-C in a
+        one-process run saves the last completed step first (:meth:`interrupted`)."""
+        run, ctx = self.run, self.ctx
+        progress = tqdm(
+            total=run.steps,
+            initial=self.start,
+            desc=f"train {self.task.name}",
+            unit="step",
+            disable=not (ctx.is_main and sys.stderr.isatty()),
+            dynamic_ncols=True,
+        )
+        self.task.train()
+        batches = iter(loader)
+        window = time.perf_counter()
+        try:
+            for step in range(self.start, run.steps):
+                row = self.step(step, batches)
+                now = time.perf_counter()
+                row["steps_per_s"] = torch.tensor(1.0 / max(now - window, 1e-9), device=ctx.device)
+                window = now
+                self.after_step(row, progress)
+        except KeyboardInterrupt:
+            progress.close()
+            self.interrupted()
+            raise
+        finally:
+            progress.close()
+            if self.sinks is not None:
+                self.sinks.close()
+
+    def step(self, step: int, batches: Iterator[Any]) -> dict[str, torch.Tensor]:
+        """One optimiser step (``step`` 0-based) over ``grad_accum`` micro-batches; returns its
+        metrics row (mean loss and logs, gradient norm, learning rate)."""
+        task, run, ctx, model = self.task, self.run, self.ctx, self.model
+        task.begin_step(step)
+        self.optimizer.zero_grad(set_to_none=True)
+        autocast = (
+            torch.autocast(ctx.device.type, dtype=self.amp_dtype)
+            if self.amp_dtype is not None
+            else contextlib.nullcontext()
+        )
+        totals: dict[str, torch.Tensor] = {}
+        for micro in range(run.grad_accum):
+            shard_index = ctx.rank * run.grad_accum + micro
+            batch = task.preprocess(next(batches), shard_generator(run.seed, step, shard_index))
+            batch = _to_device(batch, ctx.device)
+            last_micro = micro == run.grad_accum - 1
+            sync = (
+                model.no_sync()
+                if isinstance(model, DistributedDataParallel) and not last_micro
+                else contextlib.nullcontext()
+            )
+            with sync:
+                with autocast:
+                    loss, logs = self.step_model(batch)
+                self.scaler.scale(loss.float() / run.grad_accum).backward()
+            for k, v in {"loss": loss, **logs}.items():
+                v = v.detach().float().reshape(())
+                totals[k] = totals.get(k, 0.0) + v / run.grad_accum
+        task.end_step()
+        if self.clip:
+            self.scaler.unscale_(self.optimizer)
+            grad_norm = torch.nn.utils.clip_grad_norm_(self.params, self.clip)
+        else:
+            grad_norm = torch.zeros(())
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        self.completed = step + 1
+        task.after_step(self.completed)
+        return {
+            **totals,
+            "grad_norm": grad_norm.detach().float().reshape(()).to(ctx.device),
+            "lr": torch.tensor(self.optimizer.param_groups[0]["lr"], device=ctx.device),
+        }
+
+    def after_step(self, row: dict[str, torch.Tensor], progress: Any) -> None:
+        """Queue the step's row; validate, flush and checkpoint when their intervals say."""
+        run, completed = self.run, self.completed
+        keys = list(row)
+        stacked = torch.stack([row[k].to(self.ctx.device) for k in keys])
+        self.pending.append((completed, stacked, keys))
+        progress.update(1)
+        final = completed == run.steps
+        if run.val_every and completed % run.val_every == 0 or final:
+            metrics = self.task.validate()
+            if metrics is not None:
+                self.validation[completed] = metrics
+                self.extra[completed] = metrics
+        if completed % run.log_every == 0 or final:
+            self.flush()
+            if self.history:
+                progress.set_postfix(loss=f"{self.history[-1]['loss']:.4f}")
+        if run.checkpoint_every and (completed % run.checkpoint_every == 0 or final):
+            self.checkpoint(completed)
+
+    def flush(self) -> None:
+        """Reduce the pending rows across ranks (one collective), refuse a non-finite loss,
+        append them to the history and the sinks."""
+        if not self.pending:
             return
-        keys = pending[0][2]
-        stacked = torch.stack([t for _, t, _ in pending]).to(torch.float64)
+        ctx = self.ctx
+        keys = self.pending[0][2]
+        stacked = torch.stack([t for _, t, _ in self.pending]).to(torch.float64)
         values = (ctx.all_reduce_sum(stacked) / ctx.world_size).tolist()
         rows = []
-        for (step, _, _), row_values in zip(pending, values, strict=True):
-            row = {"step": step, **dict(zip(keys, row_values, strict=True)), **extra.pop(step, {})}
+        for (step, _, _), row_values in zip(self.pending, values, strict=True):
+            row = {
+                "step": step,
+                **dict(zip(keys, row_values, strict=True)),
+                **self.extra.pop(step, {}),
+            }
             if not math.isfinite(row["loss"]):
-                latest = latest_checkpoint(output_dir)
+                latest = latest_checkpoint(self.output_dir)
                 raise FloatingPointError(
                     f"non-finite training loss at step {step} ({row}); the run stopped. "
                     f"Latest checkpoint: {latest or 'none'}. Lower the learning rate, enable "
                     "gradient clipping or check the data."
                 )
             rows.append(row)
-        pending.clear()
-        losses.extend(r["loss"] for r in rows)
-        history.extend(rows)
-        if sinks is not None:
-            sinks.write(rows)
+        self.pending.clear()
+        self.losses.extend(r["loss"] for r in rows)
+        self.history.extend(rows)
+        if self.sinks is not None:
+            self.sinks.write(rows)
 
-    saved = [start if resume_from is not None else -1]  # the step whose checkpoint exists
-
-    def checkpoint(step: int) -> None:
-        flush()
+    def checkpoint(self, step: int) -> None:
+        """Flush, then save step ``step`` (rank 0) with every rank's RNG state."""
+        self.flush()
+        ctx = self.ctx
         rng = ctx.all_gather_object(rng_state(ctx.device))
         if ctx.is_main:
             payload = {
                 "step": step,
-                "task": task.training_state(),
-                "optimizer": optimizer.state_dict(),
-                "scaler": scaler.state_dict(),
+                "task": self.task.training_state(),
+                "optimizer": self.optimizer.state_dict(),
+                "scaler": self.scaler.state_dict(),
                 "rng": rng,
                 "world_size": ctx.world_size,
-                "settings": json.dumps(settings),
+                "settings": json.dumps(self.settings),
             }
-            save_checkpoint(output_dir, step, payload, task.export, keep=run.keep_checkpoints)
-        saved[0] = step
+            save_checkpoint(
+                self.output_dir, step, payload, self.task.export, keep=self.run.keep_checkpoints
+            )
+        self.saved = step
         ctx.barrier()
 
-    progress = tqdm(
-        total=run.steps,
-        initial=start,
-        desc=f"train {task.name}",
-        unit="step",
-        disable=not (ctx.is_main and sys.stderr.isatty()),
-        dynamic_ncols=True,
-    )
-    autocast = (
-        torch.autocast(ctx.device.type, dtype=amp_dtype)
-        if amp_dtype is not None
-        else contextlib.nullcontext()
-    )
-    completed = start
-    task.train()
-    batches = iter(loader)
-    window = time.perf_counter()
-    try:
-        for step in range(start, run.steps):
-            task.begin_step(step)
-            optimizer.zero_grad(set_to_none=True)
-            totals: dict[str, torch.Tensor] = {}
-            for micro in range(run.grad_accum):
-                shard_index = ctx.rank * run.grad_accum + micro
-                batch = task.preprocess(next(batches), shard_generator(run.seed, step, shard_index))
-                batch = _to_device(batch, ctx.device)
-                last_micro = micro == run.grad_accum - 1
-                sync = (
-                    model.no_sync()
-                    if isinstance(model, DistributedDataParallel) and not last_micro
-                    else contextlib.nullcontext()
-                )
-                with sync:
-                    with autocast:
-                        loss, logs = step_model(batch)
-                    scaler.scale(loss.float() / run.grad_accum).backward()
-                for k, v in {"loss": loss, **logs}.items():
-                    v = v.detach().float().reshape(())
-                    totals[k] = totals.get(k, 0.0) + v / run.grad_accum
-            task.end_step()
-            if clip:
-                scaler.unscale_(optimizer)
-                grad_norm = torch.nn.utils.clip_grad_norm_(params, clip)
-            else:
-                grad_norm = torch.zeros(())
-            scaler.step(optimizer)
-            scaler.update()
-            completed = step + 1
-            task.after_step(completed)
-            now = time.perf_counter()
-            row = {
-                **totals,
-                "grad_norm": grad_norm.detach().float().reshape(()).to(ctx.device),
-                "lr": torch.tensor(optimizer.param_groups[0]["lr"], device=ctx.device),
-                "steps_per_s": torch.tensor(1.0 / max(now - window, 1e-9), device=ctx.device),
-            }
-            window = now
-            keys = list(row)
-            pending.append((completed, torch.stack([row[k].to(ctx.device) for k in keys]), keys))
-            progress.update(1)
-            final = completed == run.steps
-            if run.val_every and completed % run.val_every == 0 or final:
-                metrics = task.validate()
-                if metrics is not None:
-                    validation[completed] = metrics
-                    extra[completed] = metrics
-            if completed % run.log_every == 0 or final:
-                flush()
-                if history:
-                    progress.set_postfix(loss=f"{history[-1]['loss']:.4f}")
-            if run.checkpoint_every and (completed % run.checkpoint_every == 0 or final):
-                checkpoint(completed)
-    except KeyboardInterrupt:
-        progress.close()
+    def interrupted(self) -> None:
+        """Ctrl-C: save the last completed step (one process, not yet saved), log the resume."""
+        completed, run = self.completed, self.run
         # Not when the last step is already saved: re-writing it gains nothing.
-        if not ctx.enabled and run.checkpoint_every and completed > start and saved[0] != completed:
-            pending[:] = [p for p in pending if p[0] <= completed]
-            checkpoint(completed)
+        if (
+            not self.ctx.enabled
+            and run.checkpoint_every
+            and completed > self.start
+            and self.saved != completed
+        ):
+            self.pending[:] = [p for p in self.pending if p[0] <= completed]
+            self.checkpoint(completed)
         logger.error(
             "interrupted after step %d; latest checkpoint: %s. Resume by running the same "
             "command (or fit) on the same output_dir.",
             completed,
-            latest_checkpoint(output_dir) or "none",
+            latest_checkpoint(self.output_dir) or "none",
         )
-        raise
-    finally:
-        progress.close()
-        if sinks is not None:
-            sinks.close()
 
-    if ctx.is_main:
-        write_export(export_dir, task.export)
-        logger.info("exported %s to %s", task.name, export_dir)
-    ctx.barrier()
-    return FitResult(
-        losses=losses,
-        history=history,
-        validation=validation,
-        start_step=start,
-        steps=completed,
-        output_dir=output_dir,
-        export_dir=export_dir,
-        rank=ctx.rank,
-    )
+    def finish(self) -> FitResult:
+        """Rank 0 writes the export; every rank returns the result."""
+        if self.ctx.is_main:
+            write_export(self.export_dir, self.task.export)
+            logger.info("exported %s to %s", self.task.name, self.export_dir)
+        self.ctx.barrier()
+        return FitResult(
+            losses=self.losses,
+            history=self.history,
+            validation=self.validation,
+            start_step=self.start,
+            steps=self.completed,
+            output_dir=self.output_dir,
+            export_dir=self.export_dir,
+            rank=self.ctx.rank,
+        )
