@@ -69,6 +69,7 @@ nav:
       - api/index.md
       - Core: api/core.md
       - Encoders: api/encoders.md
+      - Layers: api/layers.md
       - Fusion: api/fusion.md
       - Transforms: api/transforms.md
       - Data: api/data.md

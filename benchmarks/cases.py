@@ -19,7 +19,7 @@ import torch
 import tactile_zoo as tz
 from tactile_zoo.act import ACTConfig, ACTPolicy
 from tactile_zoo.act.ensemble import TemporalEnsembler
-from tactile_zoo.encoders.batchnorm import live_fold_frozen_batchnorm
+from tactile_zoo.layers.batchnorm import live_fold_frozen_batchnorm
 from tactile_zoo.training.speed import build_adamw, to_channels_last
 from tactile_zoo.transforms import for_encoder
 

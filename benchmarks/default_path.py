@@ -14,7 +14,7 @@ round so that load changes on a shared machine hit every variant alike:
 
 Reported: median / min milliseconds, the ratios (``plain / default``, ``lerobot / ours``), the
 matmul peaks and fractions of them, and whether this machine has the oneDNN bf16 patch-conv bug
-(``tactile_zoo.encoders.patchify.bf16_patch_conv_broken``). ``--actions PATTERN`` also measures,
+(``tactile_zoo.layers.patchify.bf16_patch_conv_broken``). ``--actions PATTERN`` also measures,
 per matching encoder at full size, the bf16 copy's largest action deviation from the plain fp32
 path in normalised units (``|a_bf16 - a_fp32| / action_std``), the quantity the self-check bounds
 by 1e-2.
@@ -44,7 +44,7 @@ from policy_step import (  # noqa: E402  (a sibling script, importable once its 
     step_flops,
     study_batch,
 )
-from tactile_zoo.encoders.patchify import (  # noqa: E402
+from tactile_zoo.layers.patchify import (  # noqa: E402
     bf16_conv_relative_error,
     bf16_patch_conv_broken,
     cpu_supports_bf16,

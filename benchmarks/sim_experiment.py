@@ -109,8 +109,9 @@ def train(args: argparse.Namespace, name: str, demos: Path, work: Path) -> dict[
 def evaluate(args: argparse.Namespace, export: str) -> dict[str, Any]:
     from tactile_zoo.act import ACTPolicy
     from tactile_zoo.rollout import PolicyRunner
-    from tactile_zoo.sim.cli import stage_table
     from tactile_zoo.sim.env import SimStation
+    from tactile_zoo.sim.tasks import STAGES
+    from tactile_zoo.stats import stage_table
 
     policy = ACTPolicy.from_pretrained(export)
     pre = policy.preprocessor
@@ -137,7 +138,7 @@ def evaluate(args: argparse.Namespace, export: str) -> dict[str, Any]:
     station.close()
     return {
         "eval_seconds": round(time.perf_counter() - start, 1),
-        "stages": stage_table(outcomes),
+        "stages": stage_table(outcomes, STAGES),
         "per_episode": outcomes,
     }
 

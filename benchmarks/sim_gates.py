@@ -54,8 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tasks", nargs="+", default=["TouchSqueeze", "PressHold", "Wipe"])
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
-    from tactile_zoo.sim.cli import wilson_interval
     from tactile_zoo.sim.tasks import STAGES, make_task
+    from tactile_zoo.stats import wilson_interval
 
     jobs = []
     start = time.perf_counter()

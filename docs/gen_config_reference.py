@@ -37,7 +37,7 @@ CONFIG_CLASSES: tuple[str, ...] = (
     # ---- policy ----
     "tactile_zoo.act.config:ACTConfig",
     # ---- tactile encoders ----
-    "tactile_zoo.encoders.resnet:ResNetConfig",
+    "tactile_zoo.encoders.resnet:TimmCNNConfig",
     "tactile_zoo.encoders.sparsh:SparshConfig",
     "tactile_zoo.encoders.t3:T3Config",
     "tactile_zoo.encoders.unit:UniTConfig",

@@ -14,7 +14,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 import tactile_zoo as tz
-from tactile_zoo.encoders.resnet import RESNET18_WEIGHTS, ResNetConfig, ResNetEncoder
+from tactile_zoo.encoders.resnet import RESNET18_WEIGHTS, TimmCNNConfig, TimmCNNEncoder
 from tactile_zoo.encoders.sarl import SARL_DEFAULTS, SARLEncoder
 from tactile_zoo.fusion.concat import ConcatConfig, ConcatFusion
 from tactile_zoo.hub import (
@@ -32,7 +32,7 @@ from .hf_cache import lay_hf_cache
 TINY = {"img_size": (64, 64)}
 
 
-def _upstream_resnet_state(encoder: ResNetEncoder) -> dict[str, torch.Tensor]:
+def _upstream_resnet_state(encoder: TimmCNNEncoder) -> dict[str, torch.Tensor]:
     """The encoder's weights in timm/torchvision layout (bare keys, with a classifier)."""
     state = {k.removeprefix("backbone."): v.clone() for k, v in encoder.state_dict().items()}
     state["fc.weight"] = torch.randn(1000, 512)
@@ -56,7 +56,7 @@ def test_encoder_round_trip_gives_identical_outputs(tmp_path: Path) -> None:
     x = torch.rand(2, 3, 64, 64)
     for loaded in (
         tz.from_pretrained(tmp_path / "enc"),
-        ResNetEncoder.from_pretrained(tmp_path / "enc"),
+        TimmCNNEncoder.from_pretrained(tmp_path / "enc"),
         tz.from_pretrained(tmp_path / "enc" / "model.safetensors"),
         tz.create_encoder("resnet18", checkpoint=tmp_path / "enc", **TINY),
     ):
@@ -78,8 +78,8 @@ def test_observation_encoder_round_trip(tmp_path: Path) -> None:
     a, pa = model(obs)
     b, pb = loaded(obs)
     assert torch.equal(a, b) and torch.equal(pa, pb)
-    with pytest.raises(TypeError, match="not a ResNetEncoder"):
-        ResNetEncoder.from_pretrained(tmp_path / "obs")
+    with pytest.raises(TypeError, match="not a TimmCNNEncoder"):
+        TimmCNNEncoder.from_pretrained(tmp_path / "obs")
 
 
 def _saved(tmp_path: Path, mutate) -> Path:
@@ -205,7 +205,7 @@ def test_from_pretrained_hub_id_with_revision(tmp_path: Path, hf_offline_cache: 
 @pytest.mark.parametrize(
     "make",
     [
-        lambda: ResNetEncoder(ResNetConfig(img_size=(64, 64))),
+        lambda: TimmCNNEncoder(TimmCNNConfig(img_size=(64, 64))),
         # A subclass that inherits its parent's constructor records its own class.
         lambda: SARLEncoder(replace(SARL_DEFAULTS, img_size=(64, 64))),
     ],
@@ -228,7 +228,7 @@ def test_directly_constructed_observation_encoder_nests_its_components(tmp_path:
         cameras=("wrist",),
         tactile_sensors=("left",),
         dim=64,
-        tactile_encoder=ResNetEncoder(ResNetConfig(img_size=(64, 64))),
+        tactile_encoder=TimmCNNEncoder(TimmCNNConfig(img_size=(64, 64))),
         fusion=tz.create_fusion("film", dim=64, tactile_dim=512, num_tactile_sensors=1),
     )
     _perturbed(model).eval().save_pretrained(tmp_path / "obs")

@@ -60,7 +60,7 @@ def test_lazy_attributes_and_subpackages() -> None:
     assert tz.build is observation.build
     assert tz.ObservationEncoder is observation.ObservationEncoder
     assert tz.encoders is encoders
-    assert tz.encoders.ResNetEncoder is encoders.resnet.ResNetEncoder
+    assert tz.encoders.TimmCNNEncoder is encoders.resnet.TimmCNNEncoder
     assert {"build", "ObservationEncoder", "list_encoders"} <= set(dir(tz))
     assert "pretrain" not in tz.__all__
     with pytest.raises(AttributeError, match="no_such_thing"):

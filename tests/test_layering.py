@@ -2,14 +2,16 @@
 
 Layers, lowest first (a module may import its own layer and the ones below):
 
-0. core: constants, protocols, registry, hub, validation, assets, pos_embed, config_files,
-   signals.
-1. components: encoders.*, fusion.*, transforms, data.*. Inside the layer, data.* stands on core
-   alone (it is the storage format every other part reads), and fusion must not import data:
-   a fusion combines features, it does not know where episodes come from.
+0. core: constants, protocols, registry, hub, validation, assets, config_files, signals.
+1. components: layers.* (torch building blocks: BatchNorm folding, patchify, position
+   embeddings), encoders.*, fusion.*, transforms, data.*. Inside the layer, layers.* and data.*
+   stand on core alone (the building blocks of every model; the storage format every other part
+   reads), and fusion must not import data: a fusion combines features, it does not know where
+   episodes come from.
 2. observation
 3. act.*
-4. training.*, rollout.*, analysis: the consumers of built models, side by side. analysis
+4. training.*, rollout.*, analysis, stats: the consumers of built models and of their
+   evaluations, side by side (stats: success rates and their intervals). analysis
    imports only core today (validation); it sits here, not in core, because probing embeddings
    is a use of trained encoders and may come to need them, while nothing below should depend
    on it. Inside training the runtime never imports a task (``TASK_MODULES``): tasks plug into
@@ -60,9 +62,9 @@ CLASSIFICATION: dict[str, str] = {
     "tactile_zoo.hub": "core",
     "tactile_zoo.validation": "core",
     "tactile_zoo.assets": "core",
-    "tactile_zoo.pos_embed": "core",
     "tactile_zoo.config_files": "core",
     "tactile_zoo.signals": "core",
+    "tactile_zoo.layers": "layers",
     "tactile_zoo.encoders": "encoders",
     "tactile_zoo.fusion": "fusion",
     "tactile_zoo.transforms": "transforms",
@@ -72,6 +74,7 @@ CLASSIFICATION: dict[str, str] = {
     "tactile_zoo.training": "training",
     "tactile_zoo.rollout": "rollout",
     "tactile_zoo.analysis": "analysis",
+    "tactile_zoo.stats": "analysis",
     "tactile_zoo.cli": "top",
     "tactile_zoo.demo": "top",
     "tactile_zoo.hw": "hw",
@@ -80,6 +83,7 @@ CLASSIFICATION: dict[str, str] = {
 
 GROUP_LAYER = {
     "core": "core",
+    "layers": "components",
     "encoders": "components",
     "fusion": "components",
     "transforms": "components",
@@ -101,6 +105,10 @@ FORBIDDEN_GROUP_EDGES = {
     ("data", "fusion"): "data.* may import only core and data.*",
     ("data", "transforms"): "data.* may import only core and data.*",
     ("fusion", "data"): "fusion must not import data",
+    ("layers", "encoders"): "layers.* may import only core and layers.*",
+    ("layers", "fusion"): "layers.* may import only core and layers.*",
+    ("layers", "transforms"): "layers.* may import only core and layers.*",
+    ("layers", "data"): "layers.* may import only core and layers.*",
     ("hw", "sim"): "hw and sim are siblings: neither imports the other",
     ("sim", "hw"): "hw and sim are siblings: neither imports the other",
 }

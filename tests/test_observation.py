@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import tactile_zoo as tz
-from tactile_zoo.pos_embed import sine_2d
+from tactile_zoo.layers.pos_embed import sine_2d
 
 TINY = {"img_size": (64, 64)}
 

@@ -167,4 +167,4 @@ def test_builder_arguments_come_from_the_config_or_the_signature() -> None:
     assert registry.get("plain").arguments() == ["width", "depth"]
     assert registry.get("declared").arguments() == ["size"]
     assert registry.get("opaque").arguments() is None  # nothing to tell: no check
-    assert "img_size" in ENCODERS.get("sarl").arguments()  # SARLEncoder -> ResNetConfig
+    assert "img_size" in ENCODERS.get("sarl").arguments()  # SARLEncoder -> TimmCNNConfig

@@ -383,8 +383,8 @@ def sim_demo(
     """
     import cv2
 
-    from .sim.cli import closed_loop
     from .sim.env import SimStation
+    from .sim.evaluate import closed_loop
 
     station = SimStation(
         "TouchSqueeze", seed=0, cameras={"wrist": "wrist", "side": "front"}, camera_hw=(48, 64)

@@ -46,7 +46,7 @@ from .hub import (
     read_state_dict,
     resolve_weight_source,
 )
-from .pos_embed import sine_1d, sine_2d
+from .layers.pos_embed import sine_1d, sine_2d
 from .protocols import Fusion, TactileEncoder
 from .registry import (
     build_kwargs,
@@ -58,7 +58,7 @@ from .registry import (
 from .validation import check_flags, check_images
 
 if TYPE_CHECKING:
-    from .encoders.resnet import ResNetEncoder
+    from .encoders.resnet import TimmCNNEncoder
 
 logger = logging.getLogger(__name__)
 
@@ -139,7 +139,7 @@ def create_camera_encoder(
     *,
     pretrained: bool = False,
     cache_dir: str | None = None,
-) -> ResNetEncoder:
+) -> TimmCNNEncoder:
     """The camera CNN: any timm CNN by name, classifier removed, BatchNorm frozen.
 
     Args:
@@ -153,7 +153,7 @@ def create_camera_encoder(
     """
     import timm
 
-    from .encoders.resnet import ResNetConfig, ResNetEncoder
+    from .encoders.resnet import TimmCNNConfig, TimmCNNEncoder
 
     if not isinstance(backbone, str) or not timm.is_model(backbone):
         close = difflib.get_close_matches(str(backbone), timm.list_models(), n=3, cutoff=0.7)
@@ -162,7 +162,7 @@ def create_camera_encoder(
             f"vision_backbone: {backbone!r} is not a timm model{hint}; expected a CNN name from "
             "timm.list_models(), e.g. 'resnet18'"
         )
-    encoder = ResNetEncoder(ResNetConfig(arch=backbone))
+    encoder = TimmCNNEncoder(TimmCNNConfig(arch=backbone))
     if pretrained:
         source = _camera_weights(backbone)
         path = resolve_weight_source(source, cache_dir=cache_dir)

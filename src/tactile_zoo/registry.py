@@ -3,7 +3,7 @@
 A component module registers a builder with a decorator::
 
     @register_encoder("resnet18", weights=WeightSource(...), licence="BSD-3-Clause")
-    def resnet18(**overrides) -> ResNetEncoder: ...
+    def resnet18(**overrides) -> TimmCNNEncoder: ...
 
 and users build it by name with :func:`create_encoder` / :func:`create_fusion`. The built-in
 names are listed below with the module that registers each, so listing them imports nothing and
@@ -108,8 +108,8 @@ class Entry:
 
         They are ``config``'s fields; or the builder's own parameters when it takes no
         ``**kwargs``; or else the fields of the dataclass that the built class's ``__init__``
-        annotates its ``config`` argument with (``def resnet18(**overrides) -> ResNetEncoder``
-        and ``ResNetEncoder.__init__(config: ResNetConfig | None)`` give ``ResNetConfig``).
+        annotates its ``config`` argument with (``def resnet18(**overrides) -> TimmCNNEncoder``
+        and ``TimmCNNEncoder.__init__(config: TimmCNNConfig | None)`` give ``TimmCNNConfig``).
         """
         if self.config is None:
             params = list(inspect.signature(self.builder).parameters.values())

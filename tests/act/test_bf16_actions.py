@@ -7,9 +7,9 @@ import torch
 
 import tactile_zoo as tz
 from tactile_zoo.act import ACTPolicy
-from tactile_zoo.encoders.patchify import cpu_supports_bf16
+from tactile_zoo.layers.patchify import cpu_supports_bf16
 
-from ..encoders.test_patchify import TINY
+from ..layers.test_patchify import TINY
 from .tiny import ACTION_DIM, DIM, STATE_DIM, tiny_config
 
 pytestmark = [

@@ -4,12 +4,12 @@ import pytest
 import torch
 
 import tactile_zoo as tz
-from tactile_zoo.encoders.resnet import IMAGENET_MEAN, ResNetEncoder
+from tactile_zoo.encoders.resnet import IMAGENET_MEAN, TimmCNNEncoder
 
 
 def test_defaults_match_the_study() -> None:
     enc = tz.create_encoder("resnet18")
-    assert isinstance(enc, ResNetEncoder)
+    assert isinstance(enc, TimmCNNEncoder)
     assert enc.embed_dim == 512
     assert enc.frozen_in_policy is False
     assert enc.num_prefix_tokens == 0

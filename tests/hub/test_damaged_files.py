@@ -17,7 +17,7 @@ from safetensors.torch import load_file, save_file
 
 import tactile_zoo as tz
 from tactile_zoo.act import ACTPolicy
-from tactile_zoo.encoders.resnet import ResNetEncoder
+from tactile_zoo.encoders.resnet import TimmCNNEncoder
 from tactile_zoo.hub import CheckpointFormatError, read_state_dict
 from tests.act.tiny import tiny_policy
 
@@ -32,7 +32,7 @@ def folder(tmp_path: Path) -> Path:
 def _loaders(path: Path) -> list[Callable[[], Any]]:
     return [
         lambda: tz.from_pretrained(path),
-        lambda: ResNetEncoder.from_pretrained(path),
+        lambda: TimmCNNEncoder.from_pretrained(path),
         lambda: tz.create_encoder("resnet18", checkpoint=path, **TINY),
     ]
 
@@ -160,7 +160,7 @@ def test_a_truncated_upstream_pt_is_diagnosed_as_truncated(tmp_path: Path) -> No
 
 
 def test_a_pickle_of_python_objects_is_still_refused_as_such(tmp_path: Path) -> None:
-    torch.save({"w": torch.zeros(1), "cls": ResNetEncoder}, tmp_path / "obj.pt")
+    torch.save({"w": torch.zeros(1), "cls": TimmCNNEncoder}, tmp_path / "obj.pt")
     with pytest.raises(CheckpointFormatError, match="pickles Python objects beyond tensors"):
         read_state_dict(tmp_path / "obj.pt")
 
@@ -178,7 +178,7 @@ def test_non_finite_weights_are_refused_unless_allowed(folder: Path, bad: float)
     loaded = tz.from_pretrained(folder, allow_non_finite=True)
     assert not torch.isfinite(loaded.state_dict()[key]).all()
     assert not torch.isfinite(
-        ResNetEncoder.from_pretrained(folder, allow_non_finite=True).state_dict()[key]
+        TimmCNNEncoder.from_pretrained(folder, allow_non_finite=True).state_dict()[key]
     ).all()
     enc = tz.create_encoder("resnet18", **TINY)
     enc.load_checkpoint(folder, allow_non_finite=True)

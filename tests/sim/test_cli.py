@@ -9,21 +9,11 @@ import pytest
 
 from tactile_zoo.cli import main
 from tactile_zoo.data import EpisodeDataset
-from tactile_zoo.sim.cli import stage_table, wilson_interval
 from tactile_zoo.sim.tasks import STAGES
 
 from .tiny import sim_policy
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-
-
-def test_wilson_interval_matches_the_formula() -> None:
-    low, high = wilson_interval(95, 100)
-    assert low == pytest.approx(0.8882, abs=1e-4) and high == pytest.approx(0.9785, abs=1e-4)
-    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == 1.0
-    done = dict.fromkeys(STAGES, True)
-    table = stage_table([done, {**done, STAGES[-1]: False}])
-    assert table[STAGES[0]]["rate"] == 1.0 and table[STAGES[-1]]["count"] == 1
 
 
 def test_view_writes_a_contact_sheet(tmp_path, capsys) -> None:

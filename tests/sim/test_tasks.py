@@ -8,7 +8,7 @@ import pytest
 
 from tactile_zoo.sim.env import SimStation
 from tactile_zoo.sim.experts import make_expert
-from tactile_zoo.sim.tasks import STAGES, TASKS, Wipe
+from tactile_zoo.sim.tasks import SIM_TASKS, STAGES, Wipe
 
 
 def _episode(station: SimStation, expert, seed: int) -> dict[str, bool]:
@@ -20,7 +20,7 @@ def _episode(station: SimStation, expert, seed: int) -> dict[str, bool]:
     return station.stages()
 
 
-@pytest.mark.parametrize("task", sorted(TASKS))
+@pytest.mark.parametrize("task", sorted(SIM_TASKS))
 def test_expert_with_touch_passes_every_stage_in_order(task: str) -> None:
     station = SimStation(task, cameras=(), tactile=False)
     stages = _episode(station, make_expert(station), seed=0)

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 import tactile_zoo as tz
-from tactile_zoo.encoders.batchnorm import (
+from tactile_zoo.layers.batchnorm import (
     LiveFoldedConv2d,
     conv_bn_pairs,
     fold_key,
@@ -175,7 +175,7 @@ def test_the_training_fold_keeps_the_batchnorm_where_the_machine_probe_fails(
 ) -> None:
     """What fit() enters (speed.folded_frozen_batchnorm) asks the per-process probe; a layer
     shape it finds wrong stays unfolded for the run, the others fold."""
-    from tactile_zoo.encoders import batchnorm
+    from tactile_zoo.layers import batchnorm
 
     def stem_is_wrong(key: batchnorm.FoldKey) -> batchnorm.FoldProbe:
         error = 1.0 if key.kernel_size == (7, 7) else 0.0

@@ -10,7 +10,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from ..encoders.batchnorm import fold_frozen_batchnorm
+from ..layers.batchnorm import fold_frozen_batchnorm
 from .layers import MultiHeadAttention
 
 logger = logging.getLogger(__name__)

@@ -24,7 +24,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from ..encoders.patchify import bf16_patch_conv_broken
+from ..layers.patchify import bf16_patch_conv_broken
 from .deploy import deployment_copy
 
 #: An :class:`~tactile_zoo.act.ACTPolicy` (not imported: the policy module imports this one).

@@ -46,8 +46,8 @@ from ..constants import (
 )
 from ..hub import CheckpointFormatError, StateDict, load_state_dict_strict, read_state_dict
 from ..hub.download import hub_download, hub_repo_id, missing_path_message
+from ..layers.pos_embed import sine_1d
 from ..observation import ObservationEncoder, build
-from ..pos_embed import sine_1d
 from .config import ACTConfig
 from .lerobot_processors import (
     EPS,

@@ -32,8 +32,8 @@ from ..constants import ACTION_KEY, ACTION_PAD_KEY, CAMERA_PREFIX, STATE_KEY, TA
 from ..data.actions import resolve_delta_dims, to_absolute
 from ..hub import CheckpointFormatError, PretrainedMixin, to_jsonable
 from ..hub.config_check import check_fields
+from ..layers.pos_embed import sine_1d
 from ..observation import ObservationEncoder
-from ..pos_embed import sine_1d
 from ..registry import build_from_config, get_build_config, register_factory
 from ..validation import (
     check_finite,

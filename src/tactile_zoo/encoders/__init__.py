@@ -12,8 +12,8 @@ from typing import Any
 # Public name -> its module.
 _LAZY_ATTRS = {
     "MatmulPatchConv": "patchify",
-    "ResNetConfig": "resnet",
-    "ResNetEncoder": "resnet",
+    "TimmCNNConfig": "resnet",
+    "TimmCNNEncoder": "resnet",
     "SARLEncoder": "sarl",
     "SparshConfig": "sparsh",
     "SparshEncoder": "sparsh",

@@ -19,18 +19,18 @@ from torch import nn
 
 from ..constants import IMAGENET_MEAN, IMAGENET_STD
 from ..hub import PretrainedMixin, StateDict, WeightSource
+from ..layers.patchify import use_matmul_patchify
 from ..protocols import InputSpec
 from ..registry import register_encoder
 from ..validation import check_image_size, check_images
-from .patchify import use_matmul_patchify
 
 # Output stride of every torchvision-style ResNet: conv1 (2) * maxpool (2) * layers 2-4 (2 each).
 RESNET_STRIDE = 32
 
 
 @dataclass
-class ResNetConfig:
-    """Architecture and preprocessing of a ResNet tactile encoder.
+class TimmCNNConfig:
+    """Architecture and preprocessing of a timm CNN tactile encoder (a ResNet by default).
 
     Attributes:
         arch: timm architecture name (``resnet18``; ``resnet34`` etc. also build).
@@ -54,15 +54,16 @@ class ResNetConfig:
     needs_background: bool = True
 
     def __post_init__(self) -> None:
-        self.img_size = check_image_size(self.img_size, "ResNetConfig.img_size")
+        self.img_size = check_image_size(self.img_size, "TimmCNNConfig.img_size")
         if self.mean is not None:
             self.mean = tuple(float(v) for v in self.mean)
         if self.std is not None:
             self.std = tuple(float(v) for v in self.std)
 
 
-class ResNetEncoder(PretrainedMixin, nn.Module):
-    """ResNet feature extractor returning layer4 tokens.
+class TimmCNNEncoder(PretrainedMixin, nn.Module):
+    """Any timm CNN (``config.arch``; ResNet-18 by default) as a tactile encoder returning its
+    last feature map as tokens.
 
     ``forward(x: (B, C, H, W)) -> (B, ceil(H/32) * ceil(W/32), embed_dim)``;
     ``forward_map(x) -> (B, embed_dim, ceil(H/32), ceil(W/32))``.
@@ -70,9 +71,9 @@ class ResNetEncoder(PretrainedMixin, nn.Module):
 
     num_prefix_tokens = 0
 
-    def __init__(self, config: ResNetConfig | None = None) -> None:
+    def __init__(self, config: TimmCNNConfig | None = None) -> None:
         super().__init__()
-        self.config = config or ResNetConfig()
+        self.config = config or TimmCNNConfig()
         # Any timm CNN: num_features, forward_features, feature_info and pretrained_cfg are
         # timm's conventions, not members of a common typed base class.
         backbone: Any = timm.create_model(
@@ -137,6 +138,6 @@ RESNET18_WEIGHTS = WeightSource(
 
 
 @register_encoder("resnet18", weights=RESNET18_WEIGHTS)
-def resnet18(**overrides: object) -> ResNetEncoder:
+def resnet18(**overrides: object) -> TimmCNNEncoder:
     """ResNet-18 (ImageNet init), trained end to end with the policy; 512-d layer4 tokens."""
-    return ResNetEncoder(ResNetConfig(**overrides))  # type: ignore[arg-type]
+    return TimmCNNEncoder(TimmCNNConfig(**overrides))  # type: ignore[arg-type]

@@ -18,7 +18,7 @@ from dataclasses import replace
 
 from ..hub import StateDict
 from ..registry import register_encoder
-from .resnet import ResNetConfig, ResNetEncoder
+from .resnet import TimmCNNConfig, TimmCNNEncoder
 
 SARL_MEAN = (0.5, 0.5, 0.5)
 SARL_STD = (0.5, 0.5, 0.5)
@@ -29,7 +29,7 @@ ONLINE_PREFIX = "online_encoder."
 #: network and projector, the online BYOL projector/predictor, and the PPDA prototypes.
 DROPPED_PREFIXES = ("target_encoder.", "target_projector.", "online_head.", "ppda.")
 
-SARL_DEFAULTS = ResNetConfig(
+SARL_DEFAULTS = TimmCNNConfig(
     arch="resnet18",
     img_size=(224, 224),
     in_chans=3,
@@ -41,10 +41,10 @@ SARL_DEFAULTS = ResNetConfig(
 )
 
 
-class SARLEncoder(ResNetEncoder):
+class SARLEncoder(TimmCNNEncoder):
     """ResNet-18 trained by SARL; ``forward(x: (B, 3, H, W)) -> (B, ceil(H/32) * ceil(W/32), 512)``.
 
-    Same module and tokens as :class:`~tactile_zoo.encoders.resnet.ResNetEncoder`; only the
+    Same module and tokens as :class:`~tactile_zoo.encoders.resnet.TimmCNNEncoder`; only the
     defaults (trainable BatchNorm, 0.5/0.5 normalisation, frozen in the policy) and the checkpoint
     mapping differ.
     """

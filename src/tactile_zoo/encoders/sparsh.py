@@ -4,7 +4,7 @@ Architecture (facebookresearch/sparsh ``VisionTransformer`` as released in
 ``facebook/sparsh-dino-{small,base}``), built on timm's ``VisionTransformer``:
 
 - 6-channel input ``[frame t (RGB), frame t - stride (RGB)]``, 16x16 patches (computed as
-  reshape + matmul, :mod:`tactile_zoo.encoders.patchify`);
+  reshape + matmul, :mod:`tactile_zoo.layers.patchify`);
 - no CLS token, one register token, LayerScale (``ls1``/``ls2``), LayerNorm eps 1e-6;
 - a *fixed* 2-D sinusoidal position embedding added to the patch tokens only; the register
   token is prepended afterwards and carries no position. The table is computed for the input's
@@ -28,10 +28,10 @@ from timm.models.vision_transformer import VisionTransformer
 from torch import nn
 
 from ..hub import CheckpointFormatError, PretrainedMixin, StateDict, WeightSource, unwrap_state_dict
+from ..layers.patchify import use_matmul_patchify
 from ..protocols import InputSpec
 from ..registry import register_encoder
 from ..validation import check_image_size, check_images, check_positive_int
-from .patchify import use_matmul_patchify
 
 logger = logging.getLogger(__name__)
 
@@ -176,7 +176,7 @@ class _SparshViT(VisionTransformer):
             num_classes=0,
         )
         # Reshape + matmul instead of the 6-channel 16x16 convolution, which oneDNN computes
-        # wrongly in bf16 on some CPUs (see tactile_zoo.encoders.patchify).
+        # wrongly in bf16 on some CPUs (see tactile_zoo.layers.patchify).
         use_matmul_patchify(self)
         self.grid_size = (config.img_size[0] // PATCH_SIZE, config.img_size[1] // PATCH_SIZE)
         # Non-persistent: checkpoints never carry it, and .to(device) moves it.

@@ -27,10 +27,10 @@ from timm.models.vision_transformer import VisionTransformer
 from torch import nn
 
 from ..hub import CheckpointFormatError, PretrainedMixin, StateDict, WeightSource, read_state_dict
+from ..layers.patchify import use_matmul_patchify
 from ..protocols import InputSpec
 from ..registry import register_encoder
 from ..validation import check_image_size, check_images
-from .patchify import use_matmul_patchify
 
 logger = logging.getLogger(__name__)
 

@@ -11,124 +11,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
-
-import numpy as np
 
 from ..config_files import at_least, check_output_path
+from ..stats import format_stage_table, stage_table
+from .evaluate import contact_sheet, image_frames
 from .server import add_arguments as add_server_arguments
 from .server import serve
-from .tasks import STAGES, TASKS
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval of a success rate (95% for ``z = 1.96``); ``(0, 1)`` for n = 0."""
-    if n <= 0:
-        return 0.0, 1.0
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
-def stage_table(outcomes: Sequence[Mapping[str, object]]) -> dict[str, dict[str, float]]:
-    """Stage -> ``{"rate", "low", "high", "count"}`` over episodes' stage outcomes (each a
-    mapping with a bool per stage of :data:`~tactile_zoo.sim.tasks.STAGES`)."""
-    n = len(outcomes)
-    table = {}
-    for stage in STAGES:
-        k = sum(bool(o[stage]) for o in outcomes)
-        low, high = wilson_interval(k, n)
-        table[stage] = {"rate": k / n if n else 0.0, "low": low, "high": high, "count": k}
-    return table
-
-
-def format_table(table: dict[str, dict[str, float]], n: int) -> str:
-    lines = [f"{'stage':18s} {'success':>8s}  95% Wilson interval   ({n} episodes)"]
-    for stage, row in table.items():
-        lines.append(
-            f"{stage:18s} {row['rate']:8.2f}  [{row['low']:.2f}, {row['high']:.2f}]"
-            f"   {int(row['count'])}/{n}"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def contact_sheet(frames: Sequence[dict[str, np.ndarray]], height: int = 160) -> np.ndarray:
-    """One row per step: each camera (RGB) and each DIGIT frame (BGR, converted), scaled to
-    ``height`` pixels; returns an RGB uint8 image."""
-    import cv2
-
-    rows = []
-    for obs in frames:
-        tiles = []
-        for key in sorted(obs):
-            img = obs[key]
-            if key.startswith("observation.tactile."):
-                img = img[..., ::-1]
-            scale = height / img.shape[0]
-            tiles.append(
-                cv2.resize(np.ascontiguousarray(img), (round(img.shape[1] * scale), height))
-            )
-        rows.append(np.concatenate(tiles, axis=1))
-    return np.concatenate(rows, axis=0)
-
-
-def image_frames(obs: Mapping[str, Any]) -> dict[str, np.ndarray]:
-    """The camera and DIGIT frames of a raw observation (what :func:`contact_sheet` shows)."""
-    return {
-        k: np.asarray(v)
-        for k, v in obs.items()
-        if k.startswith("observation.") and getattr(v, "ndim", 0) == 3
-    }
-
-
-class _Capturing:
-    """A station that keeps the observations of chosen control steps (``apply`` counts)."""
-
-    def __init__(self, station: Any, steps: set[int]) -> None:
-        self._station, self._steps = station, steps
-        self._applied = 0
-        self.frames: list[dict[str, np.ndarray]] = []
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._station, name)
-
-    def observe(self) -> Any:
-        obs = self._station.observe()
-        if self._applied in self._steps:
-            self._steps = self._steps - {self._applied}  # once: the background observes too
-            self.frames.append(image_frames(obs))
-        return obs
-
-    def apply(self, action: np.ndarray) -> None:
-        self._station.apply(action)
-        self._applied += 1
-
-
-def closed_loop(
-    policy: Any,
-    station: Any,
-    steps: int,
-    *,
-    sheet_rows: int = 3,
-    num_background_frames: int | None = None,
-) -> tuple[dict[str, bool], Any, np.ndarray]:
-    """Run ``policy`` on ``station`` for ``steps`` control steps through the
-    :class:`~tactile_zoo.rollout.PolicyRunner`; returns the stage outcomes, the
-    :class:`~tactile_zoo.rollout.RolloutLog` and a contact sheet (RGB) of ``sheet_rows``
-    evenly spaced steps."""
-    from ..rollout import PolicyRunner
-
-    picks = {round(i * (steps - 1) / max(1, sheet_rows - 1)) for i in range(sheet_rows)}
-    capturing = _Capturing(station, picks)
-    runner = PolicyRunner(policy, capturing, num_background_frames=num_background_frames)
-    log = runner.run(steps)
-    return station.stages(), log, contact_sheet(capturing.frames)
+from .tasks import SIM_TASKS, STAGES
 
 
 def cmd_view(args: argparse.Namespace, write: Callable[[str], None]) -> int:
@@ -210,8 +102,8 @@ def cmd_eval(args: argparse.Namespace, write: Callable[[str], None]) -> int:
         log = runner.run(steps)
         outcomes.append({**station.stages(), "seed": station.episode_seed, "held": log.held_reason})
     station.close()
-    table = stage_table(outcomes)
-    write(format_table(table, len(outcomes)))
+    table = stage_table(outcomes, STAGES)
+    write(format_stage_table(table, len(outcomes)))
     if args.json:
         result = {
             "task": args.task,
@@ -233,7 +125,7 @@ def add_parser(command: Callable[[str, str], argparse.ArgumentParser]) -> None:
     sub = sim.add_subparsers(dest="sim_command", required=True, metavar="SUBCOMMAND")
 
     def common(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--task", default="TouchSqueeze", choices=sorted(TASKS))
+        p.add_argument("--task", default="TouchSqueeze", choices=sorted(SIM_TASKS))
         p.add_argument("--seed", type=int, default=0, help="seeds the episode sequence")
         p.add_argument("--fidelity", choices=("fast", "full"), default="fast")
 
@@ -289,12 +181,4 @@ def _write(text: str) -> None:
     sys.stdout.write(text)
 
 
-__all__ = [
-    "add_parser",
-    "closed_loop",
-    "contact_sheet",
-    "format_table",
-    "image_frames",
-    "stage_table",
-    "wilson_interval",
-]
+__all__ = ["add_parser"]

@@ -124,7 +124,7 @@ class SimStation:
     """The simulated FR3 + Franka Hand station with two cameras and two DIGITs.
 
     Args:
-        task: A task name (:data:`tactile_zoo.sim.tasks.TASKS`) or a :class:`Task`.
+        task: A task name (:data:`tactile_zoo.sim.tasks.SIM_TASKS`) or a :class:`Task`.
         seed: Seeds the first episode; each :meth:`reset` draws the next episode's seed from
             it (``reset(seed=...)`` restarts the sequence).
         cameras: Cameras to render (subset of ``("front", "wrist")``); ``()`` renders none. A

@@ -20,10 +20,10 @@ from ..constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PR
 from ..data.actions import check_action_mode, to_absolute
 from ._gl import SIM_EXTRA_HINT
 from .env import SimStation
-from .tasks import TASKS
+from .tasks import SIM_TASKS
 
 #: Environment ids registered by :func:`register`.
-ENV_IDS = tuple(f"tactile_zoo/{name}-v0" for name in TASKS)
+ENV_IDS = tuple(f"tactile_zoo/{name}-v0" for name in SIM_TASKS)
 
 
 def _gymnasium() -> Any:
@@ -37,7 +37,7 @@ def _gymnasium() -> Any:
 def register() -> tuple[str, ...]:
     """Register every sim task with gymnasium (idempotent); returns the ids."""
     gym = _gymnasium()
-    for env_id, name in zip(ENV_IDS, TASKS, strict=True):
+    for env_id, name in zip(ENV_IDS, SIM_TASKS, strict=True):
         if env_id not in gym.registry:
             gym.register(
                 id=env_id,

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from ._gl import import_mujoco
@@ -55,11 +53,3 @@ class TcpIK:
             dq = jac.T @ np.linalg.solve(jac @ jac.T + self.damping * np.eye(6), err)
             q = np.clip(q + dq, self._low, self._high)
         return q
-
-
-def tcp_pose(scene: Scene, data: Any) -> tuple[np.ndarray, np.ndarray]:
-    """The TCP's world position (3,) and rotation (3, 3) in ``data``."""
-    return (
-        data.site_xpos[scene.tcp_site].copy(),
-        data.site_xmat[scene.tcp_site].reshape(3, 3).copy(),
-    )

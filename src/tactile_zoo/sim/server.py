@@ -42,7 +42,7 @@ from ._gl import SIM_EXTRA_HINT, import_mujoco
 from .env import SimStation
 from .physics import gel_touch
 from .scene import CONTROL_HZ
-from .tasks import TASKS, Task, make_task
+from .tasks import SIM_TASKS, Task, make_task
 
 #: Prefix of the child's status lines on stdout (each followed by one JSON object).
 STATUS_PREFIX = "tactile_zoo.sim.server "
@@ -131,7 +131,7 @@ def serve(
     process of :class:`SimServer`; ``tactile-zoo sim serve``).
 
     Args:
-        task: Task name (:data:`~tactile_zoo.sim.tasks.TASKS`).
+        task: Task name (:data:`~tactile_zoo.sim.tasks.SIM_TASKS`).
         host: Loopback address to bind (robot port 1337, gripper 1338).
         seed: The episode's seed (object placement, hidden parameters).
         realtime: Real-time factor of franky-sim's loop (1.0: paced at real time).
@@ -187,7 +187,7 @@ class SimServer:
             server.wait_for(lambda s: s["stages"]["grasp"])
 
     Args:
-        task: Task name (:data:`~tactile_zoo.sim.tasks.TASKS`).
+        task: Task name (:data:`~tactile_zoo.sim.tasks.SIM_TASKS`).
         host: Loopback address for the robot (one per server; other processes may hold
             ``127.0.0.x``: pick a block of your own).
         seed: The episode's seed.
@@ -204,8 +204,8 @@ class SimServer:
         realtime: float = 1.0,
         timeout_s: float = 90.0,
     ) -> None:
-        if task not in TASKS:
-            raise ValueError(f"SimServer: unknown task {task!r}; known: {sorted(TASKS)}")
+        if task not in SIM_TASKS:
+            raise ValueError(f"SimServer: unknown task {task!r}; known: {sorted(SIM_TASKS)}")
         if realtime <= 0:
             raise ValueError(f"SimServer: realtime must be > 0, got {realtime}")
         self.task, self.host, self.seed = task, host, seed
@@ -302,7 +302,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``tactile-zoo sim serve``."""
-    parser.add_argument("--task", default="TouchSqueeze", choices=sorted(TASKS))
+    parser.add_argument("--task", default="TouchSqueeze", choices=sorted(SIM_TASKS))
     parser.add_argument("--host", default="127.0.0.2", help="loopback address to bind")
     parser.add_argument("--seed", type=int, default=0, help="episode seed")
     parser.add_argument("--realtime", type=float, default=1.0, help="real-time factor")

@@ -491,11 +491,15 @@ class Wipe(Task):
 
 
 #: Task name -> class.
-TASKS: dict[str, type[Task]] = {"TouchSqueeze": TouchSqueeze, "PressHold": PressHold, "Wipe": Wipe}
+SIM_TASKS: dict[str, type[Task]] = {
+    "TouchSqueeze": TouchSqueeze,
+    "PressHold": PressHold,
+    "Wipe": Wipe,
+}
 
 
 def make_task(name: str) -> Task:
-    """A fresh task by name (:data:`TASKS`)."""
-    if name not in TASKS:
-        raise KeyError(f"unknown sim task {name!r}; known: {sorted(TASKS)}")
-    return TASKS[name]()
+    """A fresh task by name (:data:`SIM_TASKS`)."""
+    if name not in SIM_TASKS:
+        raise KeyError(f"unknown sim task {name!r}; known: {sorted(SIM_TASKS)}")
+    return SIM_TASKS[name]()

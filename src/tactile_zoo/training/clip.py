@@ -57,7 +57,7 @@ from .registry import register_task
 from .task import TrainingTask, episode_sources, weight_decay_groups
 
 if TYPE_CHECKING:
-    from ..encoders.resnet import ResNetEncoder
+    from ..encoders.resnet import TimmCNNEncoder
 
 INIT_LOGIT_SCALE = math.log(1.0 / 0.07)
 MAX_LOGIT_SCALE = math.log(100.0)
@@ -134,7 +134,9 @@ class CameraFeatures(nn.Module):
     mean: torch.Tensor  # (1, 3, 1, 1) buffers
     std: torch.Tensor
 
-    def __init__(self, encoder: ResNetEncoder, mean: Sequence[float], std: Sequence[float]) -> None:
+    def __init__(
+        self, encoder: TimmCNNEncoder, mean: Sequence[float], std: Sequence[float]
+    ) -> None:
         super().__init__()
         self.encoder = encoder
         self.embed_dim = int(encoder.embed_dim)
@@ -150,19 +152,19 @@ class CameraFeatures(nn.Module):
 
 
 def _camera_features(vision: nn.Module) -> CameraFeatures:
-    from ..encoders.resnet import ResNetEncoder
+    from ..encoders.resnet import TimmCNNEncoder
 
     # A private copy: freezing it must not freeze the caller's camera encoder for ACT training.
     if isinstance(vision, ObservationEncoder):
         return CameraFeatures(copy.deepcopy(vision.camera_encoder), IMAGENET_MEAN, IMAGENET_STD)
-    if isinstance(vision, ResNetEncoder):
+    if isinstance(vision, TimmCNNEncoder):
         spec = vision.input_spec
         return CameraFeatures(
             copy.deepcopy(vision), spec.mean or IMAGENET_MEAN, spec.std or IMAGENET_STD
         )
     raise TypeError(
         "vision_encoder: expected an ObservationEncoder (its camera ResNet-18 is used) or a "
-        f"ResNetEncoder, got {type(vision).__name__}"
+        f"TimmCNNEncoder, got {type(vision).__name__}"
     )
 
 
@@ -172,7 +174,7 @@ class ContrastivePretrainer(nn.Module):
     Args:
         tactile_encoder: The tactile encoder shared by all sensors.
         vision_encoder: An :class:`~tactile_zoo.observation.ObservationEncoder` (its camera
-            ResNet-18 is used) or a :class:`~tactile_zoo.encoders.resnet.ResNetEncoder`; a frozen
+            ResNet-18 is used) or a :class:`~tactile_zoo.encoders.resnet.TimmCNNEncoder`; a frozen
             copy is kept, the caller's module is untouched.
         variant: ``"clip_r"`` or ``"clip_t"``: the registry name of the exported fusion.
         dim: Policy token width ``D`` the projection maps to.
@@ -478,7 +480,7 @@ class CLIPTaskConfig:
 
 
 def _vision_encoder(config: CLIPTaskConfig) -> nn.Module:
-    from ..encoders.resnet import ResNetEncoder
+    from ..encoders.resnet import TimmCNNEncoder
 
     if config.vision_checkpoint is None:
         return create_camera_encoder(config.vision_backbone, pretrained=config.vision_pretrained)
@@ -489,7 +491,7 @@ def _vision_encoder(config: CLIPTaskConfig) -> nn.Module:
         saved = from_pretrained(path)
         if isinstance(saved, ObservationEncoder):
             return saved.camera_encoder
-        if isinstance(saved, ResNetEncoder):
+        if isinstance(saved, TimmCNNEncoder):
             return saved
         raise TypeError(
             f"vision_checkpoint {path} holds a {type(saved).__name__}; expected an "

@@ -24,7 +24,7 @@ from typing import cast
 import torch
 from torch import nn
 
-from ..encoders.resnet import ResNetEncoder
+from ..encoders.resnet import TimmCNNEncoder
 from ..protocols import ColorOrder
 from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
@@ -89,11 +89,11 @@ def mlp(in_dim: int, hidden: int, out_dim: int, *, bn_last: bool = False) -> nn.
 
 
 def resnet_pyramid(
-    encoder: ResNetEncoder, x: torch.Tensor
+    encoder: TimmCNNEncoder, x: torch.Tensor
 ) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """Pooled ``h (B, 512)`` and ``[layer2, layer3, layer4]`` maps of a ResNet tactile encoder.
 
-    ``encoder`` is a :class:`~tactile_zoo.encoders.resnet.ResNetEncoder` (timm ResNet in
+    ``encoder`` is a :class:`~tactile_zoo.encoders.resnet.TimmCNNEncoder` (timm ResNet in
     ``encoder.backbone``); ``x`` is ``(B, 3, H, W)``.
     """
     bb = encoder.backbone
@@ -105,7 +105,7 @@ def resnet_pyramid(
     return f4.mean(dim=(2, 3)), [f2, f3, f4]
 
 
-def _channels(encoder: ResNetEncoder, layer: str) -> int:
+def _channels(encoder: TimmCNNEncoder, layer: str) -> int:
     for info in encoder.backbone.feature_info:
         if info["module"] == layer:
             return int(info["num_chs"])
@@ -120,11 +120,11 @@ class SARLObjective(PretrainObjective):
     ``parts`` holds ``byol``, ``sal``, ``ppda``, ``ram`` (detached scalars).
     """
 
-    encoder: ResNetEncoder
+    encoder: TimmCNNEncoder
 
     def __init__(
         self,
-        encoder: ResNetEncoder,
+        encoder: TimmCNNEncoder,
         config: SARLObjectiveConfig | None = None,
         augment: ViewAugmentConfig | None = None,
     ) -> None:
@@ -231,8 +231,8 @@ class SARLTask(EncoderPretrainTask):
     def build_objective(self) -> SARLObjective:
         c = self.config
         encoder = create_encoder(self.encoder_name, checkpoint=c.init, **c.encoder_kwargs)
-        # A ``sarl`` encoder is a ResNetEncoder; SARLObjective refuses anything else.
-        return SARLObjective(cast(ResNetEncoder, encoder), self.objective_config())
+        # A ``sarl`` encoder is a TimmCNNEncoder; SARLObjective refuses anything else.
+        return SARLObjective(cast(TimmCNNEncoder, encoder), self.objective_config())
 
 
 __all__ = ["SARLObjective", "SARLObjectiveConfig", "SARLTask", "mlp", "resnet_pyramid"]

@@ -6,7 +6,7 @@ implementation, the weights' memory format and the opt-in ``torch.compile``.
   per parameter group and operation instead of a Python loop over parameters).
 - :func:`to_channels_last`: 4-D weights channels-last (``RunConfig.channels_last``).
 - :func:`folded_frozen_batchnorm`: frozen BatchNorms folded into their convolutions while the
-  task trains (``RunConfig.fold_frozen_bn``; :mod:`tactile_zoo.encoders.batchnorm`).
+  task trains (``RunConfig.fold_frozen_bn``; :mod:`tactile_zoo.layers.batchnorm`).
 - :func:`compile_model`: ``torch.compile`` of the module the runtime calls
   (``RunConfig.compile``).
 
@@ -25,7 +25,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from ..encoders.batchnorm import live_folded_batchnorm
+from ..layers.batchnorm import live_folded_batchnorm
 
 logger = logging.getLogger(__name__)
 
@@ -65,7 +65,7 @@ def folded_frozen_batchnorm(
     parameters, buffers and state dict are unchanged throughout. Yields the number of pairs.
 
     Each pair is folded only if its layer shape passes
-    :func:`~tactile_zoo.encoders.batchnorm.live_fold_probe` on this machine (the fold's output
+    :func:`~tactile_zoo.layers.batchnorm.live_fold_probe` on this machine (the fold's output
     and gradients against the unfolded layer in fp64; cached per process, a failure logged once);
     the others keep their BatchNorm, which is correct and costs what ``fold_frozen_bn: false``
     costs for that layer."""

@@ -57,8 +57,6 @@ logger = logging.getLogger(__name__)
 
 #: Prefixes of a VQModel checkpoint that belong to the downstream encoder.
 ENCODER_PREFIXES = ("encoder.", "quant_conv.", "quantize.")
-#: Prefixes of the autoencoder half that only pretraining uses.
-DECODER_PREFIXES = ("decoder.", "post_quant_conv.")
 #: Loss modules (LPIPS, discriminator, logvar), dropped by name: their terms are off.
 LOSS_PREFIX = "loss."
 

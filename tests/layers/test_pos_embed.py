@@ -4,7 +4,7 @@
 normalize=True, scale=2 pi)`` (detr/models/position_encoding.py), which ACT adds to its camera
 feature tokens; ``sine_1d`` is the Transformer sinusoid table ACT uses for its CVAE encoder. The
 references below follow the papers' definitions element by element in numpy (no code shared
-with ``tactile_zoo.pos_embed``).
+with ``tactile_zoo.layers.pos_embed``).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import pytest
 import torch
 
 import tactile_zoo as tz
-from tactile_zoo.pos_embed import sine_1d, sine_2d
+from tactile_zoo.layers.pos_embed import sine_1d, sine_2d
 
 
 def detr_sine(mask: np.ndarray, num_pos_feats: int) -> np.ndarray:

@@ -23,7 +23,7 @@ from timm.layers import freeze_batch_norm_2d
 from torch import nn
 
 import tactile_zoo as tz
-from tactile_zoo.encoders.batchnorm import (
+from tactile_zoo.layers.batchnorm import (
     LIVE_FOLD_TOLERANCE,
     FoldKey,
     FoldProbe,
@@ -348,7 +348,7 @@ def test_the_probe_reports_a_wrong_fold_and_the_fallback_keeps_the_batchnorm(
     # The fallback: a model whose pairs all probe wrong keeps every BatchNorm, and trains
     # exactly as the unfolded model does.
     model, plain = _resnet(), _resnet()
-    with caplog.at_level(logging.INFO, logger="tactile_zoo.encoders.batchnorm"):
+    with caplog.at_level(logging.INFO, logger="tactile_zoo.layers.batchnorm"):
         count = live_fold_frozen_batchnorm(model, probe=lambda k: probe_live_fold(k, wrong))  # type: ignore[arg-type]
     assert count == 0
     assert not any(type(m) is LiveFoldedConv2d for m in model.modules())

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from torch import nn
 
 import tactile_zoo as tz
-from tactile_zoo.encoders.patchify import (
+from tactile_zoo.layers.patchify import (
     MatmulPatchConv,
     bf16_conv_relative_error,
     bf16_patch_conv_broken,

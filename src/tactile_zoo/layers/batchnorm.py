@@ -19,7 +19,7 @@ once on a small random convolution of the same geometry, dtype, device and weigh
 (one probe per distinct key, cached per process: 11 keys for a ResNet-18) and compares its
 output and its input, weight and bias gradients with the unfolded layer in fp64
 (:data:`LIVE_FOLD_TOLERANCE`). A pair whose probe fails keeps its unfolded BatchNorm (a WARNING
-names the shape and the errors), as :func:`~tactile_zoo.encoders.patchify.bf16_patch_conv_broken`
+names the shape and the errors), as :func:`~tactile_zoo.layers.patchify.bf16_patch_conv_broken`
 does for the bf16 patch convolution. The probe checks one linear layer, so it measures the
 kernels alone, free of the network's kinks (below).
 
@@ -55,7 +55,7 @@ flip in those 200 draws by chance; on another ResNet-18 draw it is the one that 
 2e-6 had exactly one flipped branch, and every run without a flip stayed within 1.6e-6. A
 gradient test through ReLU / max-pool must hold the branches fixed: the tests replay the fp64
 run's ReLU masks and argmaxes
-(``tests/encoders/test_batchnorm.py::test_stem_gradient_jumps_come_from_ties_not_the_fold``).
+(``tests/layers/test_batchnorm.py::test_stem_gradient_jumps_come_from_ties_not_the_fold``).
 """
 
 from __future__ import annotations
