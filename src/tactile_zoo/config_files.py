@@ -343,7 +343,9 @@ def _check_items(value: Any, origin: Any, args: tuple[Any, ...], tp: Any, where:
     return checked
 
 
-def check_value(value: Any, tp: Any, where: str) -> Any:
+def check_value(value: Any, tp: Any, where: str) -> Any:  # noqa: C901, PLR0911, PLR0912
+    # One dispatch over the annotation kinds a config may use (each branch a kind and its one
+    # error); split apart, the rules of one kind would be read in several places.
     """``value`` checked against the annotation ``tp`` (``where`` names it in errors), coerced
     only where no information is lost: int -> float, list <-> tuple, integral float -> int,
     a mapping -> a nested dataclass (:func:`build_config`), str -> Path. A float is never NaN.

@@ -85,7 +85,7 @@ class ACTConfig:
     action_mode: str = "absolute"
     delta_dims: int | None = None
 
-    def __post_init__(self) -> None:
+    def __post_init__(self) -> None:  # noqa: C901  one check, one named error per field
         for name in (
             "chunk_size",
             "n_action_steps",

@@ -286,7 +286,7 @@ def _checked(
 # --------------------------------------------------------------------------- import
 
 
-def import_lerobot(
+def import_lerobot(  # noqa: PLR0913  the import-lerobot flags, keyword-only, one to one
     root_or_repo: str | Path,
     out: str | Path,
     *,

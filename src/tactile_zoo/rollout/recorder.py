@@ -326,7 +326,10 @@ class Recorder:
         with terminate_as_interrupt():
             return self._record_episode(source, num_steps, index)
 
-    def _record_episode(
+    # The one control loop of a recording, with a hold before every way out (unsafe state,
+    # device failure, write failure, Ctrl-C); kept whole so that ordering is read in one place.
+    # The largest function left (C901 27): the next to cut into phases, as fit() was.
+    def _record_episode(  # noqa: C901, PLR0912, PLR0915
         self, source: ActionSource, num_steps: int, index: int | None
     ) -> EpisodeRecord:
         index = self.next_index() if index is None else index

@@ -240,24 +240,29 @@ class WipeExpert(_Expert):
             if self._settled >= 6 or (not self.touch and self._phase_t >= 20):
                 self._set("stroke")
         elif self._phase in ("stroke", "shift"):
-            row = (self._row + 1) // 2
-            if self._phase == "shift":
-                end = [self._tcp[0], stain[1] + self.ROWS[row]]
-            else:
-                end = [x1 + self.OVERRUN if row % 2 == 0 else x0 - self.OVERRUN, self._tcp[1]]
-            delta = np.asarray(end) - self._tcp[:2]
-            dist = float(np.linalg.norm(delta))
-            xy = self._tcp[:2] + (delta if dist <= self.STROKE else delta * self.STROKE / dist)
-            self._goto([*xy, self._depth_step(target_f)], 1.0)
-            if dist <= self.STROKE:
-                self._row += 1
-                if self._row >= 2 * len(self.ROWS) - 1:
-                    self._set("lift")
-                else:
-                    self._set("shift" if self._row % 2 else "stroke")
+            self._wipe(stain, x0, x1, target_f)
         elif self._phase == "lift":
             self._goto([*self._tcp[:2], self._start_z], SLOW)
         return self._action()
+
+    def _wipe(self, stain: np.ndarray, x0: float, x1: float, target_f: float) -> None:
+        """One control step of the boustrophedon over the stain: strokes along x past its ends,
+        shifts to the next row between them, then the lift."""
+        row = (self._row + 1) // 2
+        if self._phase == "shift":
+            end = [self._tcp[0], stain[1] + self.ROWS[row]]
+        else:
+            end = [x1 + self.OVERRUN if row % 2 == 0 else x0 - self.OVERRUN, self._tcp[1]]
+        delta = np.asarray(end) - self._tcp[:2]
+        dist = float(np.linalg.norm(delta))
+        xy = self._tcp[:2] + (delta if dist <= self.STROKE else delta * self.STROKE / dist)
+        self._goto([*xy, self._depth_step(target_f)], 1.0)
+        if dist <= self.STROKE:
+            self._row += 1
+            if self._row >= 2 * len(self.ROWS) - 1:
+                self._set("lift")
+            else:
+                self._set("shift" if self._row % 2 else "stroke")
 
 
 def make_expert(station: SimStation, *, touch: bool = True) -> Any:
