@@ -18,6 +18,7 @@ import tactile_zoo as tz
 from tactile_zoo.cli import main
 from tactile_zoo.fusion.clip import CLIPFusion
 from tactile_zoo.training.clip import ContrastivePretrainer, clip_loss
+from tactile_zoo.training.task import weight_decay_groups
 
 from .clip_worker import run_clip, tiny_config, tiny_episodes
 
@@ -92,7 +93,7 @@ def test_logit_scale_init_and_clamp() -> None:
     loss.backward()
     assert float(model.log_logit_scale.grad) == 0.0  # clamped: no gradient pushes it further
     opt.step()
-    model.after_step()
+    model.record_step()
     # The clamp holds in the parameter's own precision (float32 ln 100 rounds up by 6e-8).
     assert model.log_logit_scale.detach() <= torch.tensor(math.log(100.0), dtype=torch.float32)
     assert float(model.logit_scale.detach()) <= 100.0 * (1 + 1e-6)
@@ -121,7 +122,7 @@ def test_what_learns(frozen: bool) -> None:
     }
     before = {k: _snapshot(m) for k, m in parts.items()}
     scale = float(model.log_logit_scale.detach())
-    opt = torch.optim.AdamW(model.param_groups(0.01), lr=1e-3)
+    opt = torch.optim.AdamW(weight_decay_groups(model, 0.01), lr=1e-3)
     loss, _ = model(_batch())
     loss.backward()
     opt.step()
@@ -144,7 +145,7 @@ def test_export_loads_through_build(tmp_path: Path) -> None:
     with torch.no_grad():
         model.fusion.proj.weight.normal_()
         model.num_steps.fill_(7)
-    fusion, encoder = model.export()
+    fusion, encoder = model.policy_parts()
     assert isinstance(fusion, CLIPFusion)
     assert not any(p.requires_grad for p in fusion.proj.parameters())
     assert int(fusion.pretrained_steps) == 7 and encoder.frozen_in_policy

@@ -94,7 +94,7 @@ def test_dino_adaptation_decreases_and_loads_back(
     assert params_equal(start.encoder, released)
     trained = task.objective
     # Same teacher temperature for both evaluations.
-    start.begin_step(8), trained.begin_step(8)
+    start.schedule(8), trained.schedule(8)
     assert fixed_batch_loss(trained, task) < fixed_batch_loss(start, task)
     assert result.history[-1]["teacher_temp"] == pytest.approx(
         DINOObjectiveConfig(**TINY_HEAD).teacher_temp
@@ -120,18 +120,18 @@ def test_teacher_ema_and_centre_updates() -> None:
     with torch.no_grad():
         for p in obj.head.parameters():
             p.add_(1.0)
-    obj.after_step(1)
+    obj.update_teacher()
     for b, t, s in zip(before, obj.teacher_head.parameters(), obj.head.parameters(), strict=True):
         assert torch.allclose(t, cfg.ema * b + (1 - cfg.ema) * s)
     x = torch.rand(3, 6, 64, 48)
     inputs = obj.prepare(x, torch.Generator().manual_seed(0))
     assert inputs[1].shape[:2] == (2, 3) and inputs[2].shape[:2] == (8, 3)
-    obj.begin_step(0)
+    obj.schedule(0)
     _, parts = obj(*inputs)
     assert float(parts["teacher_temp"]) == pytest.approx(cfg.teacher_temp_start)
     with torch.no_grad():
         t_out = obj.teacher_head(obj._embed(obj.teacher_encoder, x, inputs[1]))
-    obj.end_step()
+    obj.update_center()
     assert torch.allclose(
         obj.center, (1 - cfg.center_momentum) * t_out.mean(0, keepdim=True), atol=1e-6
     )

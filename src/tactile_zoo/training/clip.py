@@ -286,37 +286,9 @@ class ContrastivePretrainer(nn.Module):
             modules["tactile_encoder"] = self.tactile_encoder  # type: ignore[assignment]
         return modules
 
-    def training_state(self) -> dict[str, dict[str, torch.Tensor]]:
-        state = {k: m.state_dict() for k, m in self.trainable_modules().items()}
-        state["scalars"] = {
-            "log_logit_scale": self.log_logit_scale.detach().clone(),
-            "num_steps": self.num_steps.clone(),
-        }
-        return state
-
-    def load_training_state(self, state: Mapping[str, Mapping[str, torch.Tensor]]) -> None:
-        """Strictly restore :meth:`training_state` (every part, every key)."""
-        expected = set(self.trainable_modules()) | {"scalars"}
-        if set(state) != expected:
-            raise ValueError(
-                f"training state holds parts {sorted(state)}, this pretrainer has {sorted(expected)}"
-            )
-        for name, module in self.trainable_modules().items():
-            load_state_dict_strict(module, state[name], source=f"training state [{name}]")
-        scalars = state["scalars"]
-        if set(scalars) != {"log_logit_scale", "num_steps"}:
-            raise ValueError(f"training state scalars: unexpected keys {sorted(scalars)}")
-        with torch.no_grad():
-            self.log_logit_scale.copy_(scalars["log_logit_scale"])
-            self.num_steps.copy_(scalars["num_steps"])
-
-    def param_groups(self, weight_decay: float) -> list[dict[str, Any]]:
-        """AdamW groups: decay on weight matrices, none on biases, norms and the logit scale."""
-        return weight_decay_groups(self, weight_decay)
-
     @torch.no_grad()
-    def after_step(self) -> None:
-        """Call after each optimiser step: clamps ``log s`` to ``<= ln 100`` and counts the step."""
+    def record_step(self) -> None:
+        """After each optimiser step: clamps ``log s`` to ``<= ln 100`` and counts the step."""
         self.log_logit_scale.clamp_(max=self.max_log_logit_scale)
         self.num_steps += 1
 
@@ -378,7 +350,7 @@ class ContrastivePretrainer(nn.Module):
 
     # ------------------------------------------------------------------ export
 
-    def export(self) -> tuple[CLIPFusion, nn.Module]:
+    def policy_parts(self) -> tuple[CLIPFusion, nn.Module]:
         """The policy-time parts: ``(fusion, tactile_encoder)``, copies detached from training.
 
         The fusion's projection is frozen (``requires_grad=False``) and records the number of
@@ -584,7 +556,8 @@ class CLIPTask(TrainingTask):
         return self.sampler
 
     def param_groups(self) -> list[dict[str, Any]]:
-        return self.pretrainer.param_groups(self.config.weight_decay)
+        """AdamW groups: decay on weight matrices, none on biases, norms and the logit scale."""
+        return weight_decay_groups(self.pretrainer, self.config.weight_decay)
 
     def optimizer_defaults(self) -> dict[str, Any]:
         return {"lr": self.config.lr}
@@ -593,16 +566,37 @@ class CLIPTask(TrainingTask):
         return self.pretrainer(batch)
 
     def after_step(self, step: int) -> None:
-        self.pretrainer.after_step()
+        self.pretrainer.record_step()
 
     def training_state(self) -> dict[str, Any]:
-        return self.pretrainer.training_state()
+        """The trained parts' state dicts and the pretrainer's scalars (``log s``, step count)."""
+        p = self.pretrainer
+        state: dict[str, Any] = {k: m.state_dict() for k, m in p.trainable_modules().items()}
+        state["scalars"] = {
+            "log_logit_scale": p.log_logit_scale.detach().clone(),
+            "num_steps": p.num_steps.clone(),
+        }
+        return state
 
     def load_training_state(self, state: Mapping[str, Any], model_dir: Path) -> None:
-        self.pretrainer.load_training_state(state)
+        """Strictly restore :meth:`training_state` (every part, every key)."""
+        p = self.pretrainer
+        expected = set(p.trainable_modules()) | {"scalars"}
+        if set(state) != expected:
+            raise ValueError(
+                f"training state holds parts {sorted(state)}, this pretrainer has {sorted(expected)}"
+            )
+        for name, module in p.trainable_modules().items():
+            load_state_dict_strict(module, state[name], source=f"training state [{name}]")
+        scalars = state["scalars"]
+        if set(scalars) != {"log_logit_scale", "num_steps"}:
+            raise ValueError(f"training state scalars: unexpected keys {sorted(scalars)}")
+        with torch.no_grad():
+            p.log_logit_scale.copy_(scalars["log_logit_scale"])
+            p.num_steps.copy_(scalars["num_steps"])
 
     def export(self, directory: Path) -> None:
-        fusion, encoder = self.pretrainer.export()
+        fusion, encoder = self.pretrainer.policy_parts()
         fusion.cpu().save_pretrained(directory / "fusion")
         # Registry encoders save themselves (PretrainedMixin).
         cast(PretrainedMixin, encoder.cpu()).save_pretrained(directory / "tactile_encoder")

@@ -227,7 +227,8 @@ class DINOObjective(PretrainObjective):
         )
         return x, g_masks, l_masks[: cfg.num_local]
 
-    def begin_step(self, step: int) -> None:
+    def schedule(self, step: int) -> None:
+        """The teacher temperature of step ``step`` (0-based; warm-up, then constant)."""
         self._temp = self.config.teacher_temperature(step)
 
     def _embed(self, encoder: SparshEncoder, x: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
@@ -264,7 +265,9 @@ class DINOObjective(PretrainObjective):
         self._center_count += t_out.shape[0]
 
     @torch.no_grad()
-    def end_step(self) -> None:
+    def update_center(self) -> None:
+        """Move the centre towards the mean teacher output of the step's micro-batches,
+        all-reduced over the processes (every rank then holds the same centre)."""
         if self._center_sum is None:
             return
         total = self._center_sum
@@ -276,7 +279,8 @@ class DINOObjective(PretrainObjective):
         self.center.mul_(m).add_(total / count, alpha=1.0 - m)
         self._center_sum, self._center_count = None, 0
 
-    def after_step(self, step: int) -> None:
+    def update_teacher(self) -> None:
+        """One EMA step of the teacher encoder and head towards the student's."""
         ema_update(
             [(self.encoder, self.teacher_encoder), (self.head, self.teacher_head)], self.config.ema
         )
@@ -292,6 +296,7 @@ class DINOTask(EncoderPretrainTask):
 
     encoders = ("sparsh", "sparsh_small", "sparsh_base")
     objective_config_class = DINOObjectiveConfig
+    objective: DINOObjective
 
     def build_objective(self) -> DINOObjective:
         c = self.config
@@ -302,6 +307,15 @@ class DINOTask(EncoderPretrainTask):
         )
         # The tasks' encoders are SparshEncoders; DINOObjective refuses anything else.
         return DINOObjective(cast(SparshEncoder, encoder), self.objective_config())
+
+    def begin_step(self, step: int) -> None:
+        self.objective.schedule(step)
+
+    def end_step(self) -> None:
+        self.objective.update_center()
+
+    def after_step(self, step: int) -> None:
+        self.objective.update_teacher()
 
 
 __all__ = [

@@ -15,8 +15,10 @@ encoder. Every task:
 - exports the encoder's ``save_pretrained`` folder, so ``create_encoder(name,
   checkpoint=run / "export", **encoder_kwargs)`` loads the result.
 
-The objectives' EMA updates (``after_step``) and DINO's all-reduced centre (``end_step``) run in
-the runtime's hooks; the runtime wraps the whole task in DDP with ``broadcast_buffers=False``.
+The hooks are the task's (:class:`~.task.TrainingTask`'s, one layer): ``SARLTask.after_step``
+updates the EMA target, ``DINOTask`` schedules the teacher temperature, all-reduces the centre and
+updates the teacher; the objectives are plain modules whose methods say what they do. The
+runtime wraps the whole task in DDP with ``broadcast_buffers=False``.
 """
 
 from __future__ import annotations
@@ -71,19 +73,6 @@ class PretrainObjective(nn.Module, abc.ABC):
         Returns the positional arguments of ``forward`` (tensors or dicts of tensors).
         """
         return (x,)
-
-    def begin_step(self, step: int) -> None:
-        """Called before the micro-batches of step ``step`` (0-based); schedules go here."""
-
-    def end_step(self) -> None:
-        """Called after the micro-batches of a step and before the optimiser update."""
-
-    def after_step(self, step: int) -> None:
-        """Called after each optimiser step with the number of completed steps (EMA updates)."""
-
-    def param_groups(self, lr: float, weight_decay: float) -> list[dict[str, Any]]:
-        """Optimiser groups: weight decay on matrices/kernels, none on biases and norms."""
-        return weight_decay_groups(self, weight_decay, lr=lr)
 
 
 @torch.no_grad()
@@ -264,7 +253,9 @@ class EncoderPretrainTask(TrainingTask):
         )
 
     def param_groups(self) -> list[dict[str, Any]]:
-        return self.objective.param_groups(*self._lr_wd())
+        """Weight decay on the objective's matrices and kernels, none on biases and norms."""
+        lr, weight_decay = self._lr_wd()
+        return weight_decay_groups(self.objective, weight_decay, lr=lr)
 
     def optimizer_defaults(self) -> dict[str, Any]:
         return {"lr": self._lr_wd()[0], "betas": tuple(self.objective.optimizer_betas)}
@@ -280,15 +271,6 @@ class EncoderPretrainTask(TrainingTask):
 
     def forward(self, inputs: Any) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         return self.objective(*inputs)
-
-    def begin_step(self, step: int) -> None:
-        self.objective.begin_step(step)
-
-    def end_step(self) -> None:
-        self.objective.end_step()
-
-    def after_step(self, step: int) -> None:
-        self.objective.after_step(step)
 
     def export(self, directory: Path) -> None:
         # The objectives' encoders are registry encoders, which save themselves.

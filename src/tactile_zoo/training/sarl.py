@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass, replace
-from typing import cast
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -181,11 +181,6 @@ class SARLObjective(PretrainObjective):
         x1, x2, m1, m2 = self.augment(x, generator)
         return x1, x2, m1.to_dict(), m2.to_dict()
 
-    def param_groups(self, lr: float, weight_decay: float) -> list[dict[str, object]]:
-        # Upstream decays every trainable tensor (encoder, heads, prototypes) alike.
-        params = [p for p in self.parameters() if p.requires_grad]
-        return [{"params": params, "lr": lr, "weight_decay": weight_decay}]
-
     def forward(
         self,
         x1: torch.Tensor,
@@ -214,7 +209,8 @@ class SARLObjective(PretrainObjective):
         parts = {"byol": global_loss, "sal": sal, "ppda": ppda, "ram": ram}
         return loss, {k: v.detach() for k, v in parts.items()}
 
-    def after_step(self, step: int) -> None:
+    def update_target(self) -> None:
+        """One EMA step of the target encoder and projector towards the online ones."""
         ema_update(
             [(self.encoder, self.target_encoder), (self.projector, self.target_projector)],
             self.config.ema,
@@ -227,12 +223,22 @@ class SARLTask(EncoderPretrainTask):
 
     encoders = ("sarl",)
     objective_config_class = SARLObjectiveConfig
+    objective: SARLObjective
 
     def build_objective(self) -> SARLObjective:
         c = self.config
         encoder = create_encoder(self.encoder_name, checkpoint=c.init, **c.encoder_kwargs)
         # A ``sarl`` encoder is a TimmCNNEncoder; SARLObjective refuses anything else.
         return SARLObjective(cast(TimmCNNEncoder, encoder), self.objective_config())
+
+    def param_groups(self) -> list[dict[str, Any]]:
+        # Upstream decays every trainable tensor (encoder, heads, prototypes) alike.
+        lr, weight_decay = self._lr_wd()
+        params = [p for p in self.objective.parameters() if p.requires_grad]
+        return [{"params": params, "lr": lr, "weight_decay": weight_decay}]
+
+    def after_step(self, step: int) -> None:
+        self.objective.update_target()
 
 
 __all__ = ["SARLObjective", "SARLObjectiveConfig", "SARLTask", "mlp", "resnet_pyramid"]

@@ -63,7 +63,11 @@ def weight_decay_groups(
 
 
 class TrainingTask(nn.Module, ABC):
-    """Base class of a training task; subclasses set :attr:`name` and :attr:`config_class`.
+    """Base class of a training task; subclasses set :attr:`config_class` and are registered
+    with :func:`~.registry.register_task`, which sets :attr:`name`.
+
+    The hooks below are the only layer of them: a task implements what it needs itself, and the
+    models it trains stay plain modules (tests/training/test_hooks.py).
 
     Attributes:
         name: The task's name in config files (``task: act``).
