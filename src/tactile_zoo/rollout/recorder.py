@@ -326,13 +326,60 @@ class Recorder:
         with terminate_as_interrupt():
             return self._record_episode(source, num_steps, index)
 
-    # The one control loop of a recording, with a hold before every way out (unsafe state,
-    # device failure, write failure, Ctrl-C); kept whole so that ordering is read in one place.
-    # The largest function left (C901 27): the next to cut into phases, as fit() was.
-    def _record_episode(  # noqa: C901, PLR0912, PLR0915
+    def _record_episode(
         self, source: ActionSource, num_steps: int, index: int | None
     ) -> EpisodeRecord:
-        index = self.next_index() if index is None else index
+        # Every way out (unsafe state, device failure, write failure, Ctrl-C) holds the
+        # station first; the ordering of those exits is read here, the steps in _Take.
+        take = self._start_take(self.next_index() if index is None else index)
+        record, writer, partial = take.record, take.writer, take.partial
+        try:
+            try:
+                first = _device("station.reset()", self.station.reset)
+                _device("source.reset()", source.reset, first)
+                previous: np.ndarray | None = None
+                for step in range(num_steps):
+                    previous = take.step(source, step, previous)
+                    if _is_done(source):
+                        break
+            except UnsafeCommand as unsafe:
+                reason = unsafe.at_step(record.num_steps)
+                logger.error("recording of %s interrupted, holding: %s", take.path.name, reason)
+                self._safe_hold()
+                return take.finish(reason)
+            except _DeviceFailure as failure:
+                logger.error("recording of %s interrupted: %s", take.path.name, failure)
+                self._safe_hold()
+                return take.finish(str(failure))
+            return take.finish(None)
+        except RecordingWriteError as err:
+            # Hold first: the station must not keep tracking the last target while the
+            # writer's failure is sorted out.
+            self._safe_hold()
+            logger.error("recording of %s stopped: %s", take.path.name, err)
+            record.num_written = len(writer)
+            record.interrupted_by = str(err)
+            if not writer.closed:
+                try:
+                    record.path = writer.keep_partial(f"{type(err).__name__}: {err}")
+                except Exception:
+                    logger.exception("could not flag %s as interrupted", partial)
+            if record.path is None and partial.exists():
+                record.path = partial
+            err.record = record
+            raise
+        except BaseException as err:
+            self._safe_hold()
+            if not writer.closed:
+                try:
+                    take.finish(f"{type(err).__name__}: {err}".rstrip(": "))
+                except RecordingWriteError:
+                    logger.exception("could not keep the interrupted episode %s", partial)
+            raise
+
+    def _start_take(self, index: int) -> _Take:
+        """The episode file of ``index`` opened for writing (neither it nor its ``.partial``
+        may exist); a failure to create it holds the station and raises."""
         path = episode_path(self.root, index)
         partial = path.with_name(path.name + PARTIAL_SUFFIX)
         for p in (path, partial):
@@ -357,126 +404,7 @@ class Recorder:
         except RecordingWriteError:
             self._safe_hold()  # the station still tracks the last episode's last command
             raise
-        rate = RateLimiter(self.fps, self.clock)
-        ages: dict[str, list[float]] = {s: [] for s in spec.streams()}
-        record = EpisodeRecord(path=None, complete=False, num_steps=0)
-
-        def finish(reason: str | None) -> EpisodeRecord:
-            record.ages = {s: np.asarray(v, dtype=np.float64) for s, v in ages.items()}
-            record.num_written = len(writer)
-            record.interrupted_by = reason
-            record.skipped_ticks = rate.skipped
-            if rate.skipped:
-                logger.warning(
-                    "%s: %d control ticks skipped over %d steps: the loop ran slower than "
-                    "%g Hz (station, action source or writer too slow)",
-                    path.name,
-                    rate.skipped,
-                    record.num_steps,
-                    rate.hz,
-                )
-            if reason is None and len(writer) > 0:
-                record.path = _write("closing", writer.close, partial)
-                record.complete = True
-            elif reason is None:
-                writer.abort()
-                record.interrupted_by = f"no step written (all {record.num_steps} were stale)"
-            else:
-                record.path = _write(
-                    "keeping the partial file", writer.keep_partial, partial, reason
-                )
-            if record.flagged_steps:
-                logger.warning(
-                    "%s: %d of %d steps had a stream older than %.3f s (%d dropped)",
-                    path.name,
-                    len(record.flagged_steps),
-                    record.num_steps,
-                    self.max_age_s,
-                    len(record.dropped_steps),
-                )
-            if record.clamped_steps:
-                logger.warning(
-                    "%s: the source's action was clamped to the station's limits / max_step at "
-                    "%d of %d steps (the clamped commands are stored)",
-                    path.name,
-                    len(record.clamped_steps),
-                    record.num_steps,
-                )
-            return record
-
-        previous: np.ndarray | None = None
-        step_bytes = _step_bytes(spec)
-        try:
-            try:
-                first = _device("station.reset()", self.station.reset)
-                _device("source.reset()", source.reset, first)
-                for step in range(num_steps):
-                    rate.wait()
-                    raw = _device("station.observe()", self.station.observe)
-                    now = self.clock.now_ns()
-                    obs = synchronize(raw, spec, now)
-                    check_observation(obs, spec)
-                    step_ages = stream_ages(obs, spec, now)
-                    state = obs[STATE_KEY]
-                    problem = self.guard.state_problem(state)
-                    if problem is not None:
-                        raise UnsafeCommand("unsafe measured state", problem)
-                    try:
-                        wanted = self.guard.action(_device("source()", source, obs), "source()")
-                    except InvalidActionError as err:
-                        raise _DeviceFailure("source()", err) from err
-                    action = self.guard.command(wanted, state, previous)
-                    _device("station.apply()", self.station.apply, action)
-                    previous = action
-                    if not np.array_equal(action, wanted):
-                        record.clamped_steps.append(step)
-                    record.num_steps += 1
-                    for s, age in step_ages.items():
-                        ages[s].append(age)
-                    stale = max(step_ages.values()) > self.max_age_s
-                    if stale:
-                        record.flagged_steps.append(step)
-                    if stale and self.drop_stale:
-                        record.dropped_steps.append(step)
-                    else:
-                        self._check_space(partial, step_bytes)
-                        _write("appending a step", self._append, partial, writer, obs, action)
-                    if _is_done(source):
-                        break
-            except UnsafeCommand as unsafe:
-                reason = unsafe.at_step(record.num_steps)
-                logger.error("recording of %s interrupted, holding: %s", path.name, reason)
-                self._safe_hold()
-                return finish(reason)
-            except _DeviceFailure as failure:
-                logger.error("recording of %s interrupted: %s", path.name, failure)
-                self._safe_hold()
-                return finish(str(failure))
-            return finish(None)
-        except RecordingWriteError as err:
-            # Hold first: the station must not keep tracking the last target while the
-            # writer's failure is sorted out.
-            self._safe_hold()
-            logger.error("recording of %s stopped: %s", path.name, err)
-            record.num_written = len(writer)
-            record.interrupted_by = str(err)
-            if not writer.closed:
-                try:
-                    record.path = writer.keep_partial(f"{type(err).__name__}: {err}")
-                except Exception:
-                    logger.exception("could not flag %s as interrupted", partial)
-            if record.path is None and partial.exists():
-                record.path = partial
-            err.record = record
-            raise
-        except BaseException as err:
-            self._safe_hold()
-            if not writer.closed:
-                try:
-                    finish(f"{type(err).__name__}: {err}".rstrip(": "))
-                except RecordingWriteError:
-                    logger.exception("could not keep the interrupted episode %s", partial)
-            raise
+        return _Take(self, path, partial, writer)
 
     def _append(self, writer: EpisodeWriter, obs: Observation, action: np.ndarray) -> None:
         spec = self.spec
@@ -521,3 +449,102 @@ class Recorder:
             finally:
                 bar.close()
         return records
+
+
+class _Take:
+    """One episode being recorded: its file, rate limiter, stream ages and record."""
+
+    def __init__(
+        self, recorder: Recorder, path: Path, partial: Path, writer: EpisodeWriter
+    ) -> None:
+        self.recorder, self.path, self.partial, self.writer = recorder, path, partial, writer
+        self.rate = RateLimiter(recorder.fps, recorder.clock)
+        self.ages: dict[str, list[float]] = {s: [] for s in recorder.spec.streams()}
+        self.record = EpisodeRecord(path=None, complete=False, num_steps=0)
+        self.step_bytes = _step_bytes(recorder.spec)
+
+    def step(self, source: ActionSource, step: int, previous: np.ndarray | None) -> np.ndarray:
+        """One control step: observe, check the state, command the guarded action, write the
+        step (unless stale and dropped); returns the command sent."""
+        rec, record = self.recorder, self.record
+        spec = rec.spec
+        self.rate.wait()
+        raw = _device("station.observe()", rec.station.observe)
+        now = rec.clock.now_ns()
+        obs = synchronize(raw, spec, now)
+        check_observation(obs, spec)
+        step_ages = stream_ages(obs, spec, now)
+        state = obs[STATE_KEY]
+        problem = rec.guard.state_problem(state)
+        if problem is not None:
+            raise UnsafeCommand("unsafe measured state", problem)
+        try:
+            wanted = rec.guard.action(_device("source()", source, obs), "source()")
+        except InvalidActionError as err:
+            raise _DeviceFailure("source()", err) from err
+        action = rec.guard.command(wanted, state, previous)
+        _device("station.apply()", rec.station.apply, action)
+        if not np.array_equal(action, wanted):
+            record.clamped_steps.append(step)
+        record.num_steps += 1
+        for s, age in step_ages.items():
+            self.ages[s].append(age)
+        stale = max(step_ages.values()) > rec.max_age_s
+        if stale:
+            record.flagged_steps.append(step)
+        if stale and rec.drop_stale:
+            record.dropped_steps.append(step)
+        else:
+            rec._check_space(self.partial, self.step_bytes)
+            _write("appending a step", rec._append, self.partial, self.writer, obs, action)
+        return action
+
+    def finish(self, reason: str | None) -> EpisodeRecord:
+        """Close the file (complete), abort it (no step written) or keep it as ``.partial``
+        (``reason``: why the episode ended early); log what went wrong on the way."""
+        record, writer, path = self.record, self.writer, self.path
+        record.ages = {s: np.asarray(v, dtype=np.float64) for s, v in self.ages.items()}
+        record.num_written = len(writer)
+        record.interrupted_by = reason
+        record.skipped_ticks = self.rate.skipped
+        if self.rate.skipped:
+            logger.warning(
+                "%s: %d control ticks skipped over %d steps: the loop ran slower than "
+                "%g Hz (station, action source or writer too slow)",
+                path.name,
+                self.rate.skipped,
+                record.num_steps,
+                self.rate.hz,
+            )
+        if reason is None and len(writer) > 0:
+            record.path = _write("closing", writer.close, self.partial)
+            record.complete = True
+        elif reason is None:
+            writer.abort()
+            record.interrupted_by = f"no step written (all {record.num_steps} were stale)"
+        else:
+            record.path = _write(
+                "keeping the partial file", writer.keep_partial, self.partial, reason
+            )
+        self._log_flags()
+        return record
+
+    def _log_flags(self) -> None:
+        record, name = self.record, self.path.name
+        if record.flagged_steps:
+            logger.warning(
+                "%s: %d of %d steps had a stream older than %.3f s (%d dropped)",
+                name,
+                len(record.flagged_steps),
+                record.num_steps,
+                self.recorder.max_age_s,
+                len(record.dropped_steps),
+            )
+        if record.clamped_steps:
+            logger.warning(
+                "%s: the source's action was clamped to the station's limits / max_step at "
+                "%d of %d steps (the clamped commands are stored)",
+                name,
+                len(record.clamped_steps),
+                record.num_steps,
+            )
