@@ -53,10 +53,11 @@ from ..transforms import for_encoder
 from ..validation import check_images, check_tensor
 from .config import check_component
 from .distributed import DistContext, gather_with_grad
+from .registry import register_task
 from .task import TrainingTask, episode_sources, weight_decay_groups
 
 if TYPE_CHECKING:
-    from ..encoders.resnet import ResNetEncoder
+    from ..encoders.resnet import TimmCNNEncoder
 
 INIT_LOGIT_SCALE = math.log(1.0 / 0.07)
 MAX_LOGIT_SCALE = math.log(100.0)
@@ -133,7 +134,9 @@ class CameraFeatures(nn.Module):
     mean: torch.Tensor  # (1, 3, 1, 1) buffers
     std: torch.Tensor
 
-    def __init__(self, encoder: ResNetEncoder, mean: Sequence[float], std: Sequence[float]) -> None:
+    def __init__(
+        self, encoder: TimmCNNEncoder, mean: Sequence[float], std: Sequence[float]
+    ) -> None:
         super().__init__()
         self.encoder = encoder
         self.embed_dim = int(encoder.embed_dim)
@@ -149,19 +152,19 @@ class CameraFeatures(nn.Module):
 
 
 def _camera_features(vision: nn.Module) -> CameraFeatures:
-    from ..encoders.resnet import ResNetEncoder
+    from ..encoders.resnet import TimmCNNEncoder
 
     # A private copy: freezing it must not freeze the caller's camera encoder for ACT training.
     if isinstance(vision, ObservationEncoder):
         return CameraFeatures(copy.deepcopy(vision.camera_encoder), IMAGENET_MEAN, IMAGENET_STD)
-    if isinstance(vision, ResNetEncoder):
+    if isinstance(vision, TimmCNNEncoder):
         spec = vision.input_spec
         return CameraFeatures(
             copy.deepcopy(vision), spec.mean or IMAGENET_MEAN, spec.std or IMAGENET_STD
         )
     raise TypeError(
         "vision_encoder: expected an ObservationEncoder (its camera ResNet-18 is used) or a "
-        f"ResNetEncoder, got {type(vision).__name__}"
+        f"TimmCNNEncoder, got {type(vision).__name__}"
     )
 
 
@@ -171,7 +174,7 @@ class ContrastivePretrainer(nn.Module):
     Args:
         tactile_encoder: The tactile encoder shared by all sensors.
         vision_encoder: An :class:`~tactile_zoo.observation.ObservationEncoder` (its camera
-            ResNet-18 is used) or a :class:`~tactile_zoo.encoders.resnet.ResNetEncoder`; a frozen
+            ResNet-18 is used) or a :class:`~tactile_zoo.encoders.resnet.TimmCNNEncoder`; a frozen
             copy is kept, the caller's module is untouched.
         variant: ``"clip_r"`` or ``"clip_t"``: the registry name of the exported fusion.
         dim: Policy token width ``D`` the projection maps to.
@@ -283,37 +286,9 @@ class ContrastivePretrainer(nn.Module):
             modules["tactile_encoder"] = self.tactile_encoder  # type: ignore[assignment]
         return modules
 
-    def training_state(self) -> dict[str, dict[str, torch.Tensor]]:
-        state = {k: m.state_dict() for k, m in self.trainable_modules().items()}
-        state["scalars"] = {
-            "log_logit_scale": self.log_logit_scale.detach().clone(),
-            "num_steps": self.num_steps.clone(),
-        }
-        return state
-
-    def load_training_state(self, state: Mapping[str, Mapping[str, torch.Tensor]]) -> None:
-        """Strictly restore :meth:`training_state` (every part, every key)."""
-        expected = set(self.trainable_modules()) | {"scalars"}
-        if set(state) != expected:
-            raise ValueError(
-                f"training state holds parts {sorted(state)}, this pretrainer has {sorted(expected)}"
-            )
-        for name, module in self.trainable_modules().items():
-            load_state_dict_strict(module, state[name], source=f"training state [{name}]")
-        scalars = state["scalars"]
-        if set(scalars) != {"log_logit_scale", "num_steps"}:
-            raise ValueError(f"training state scalars: unexpected keys {sorted(scalars)}")
-        with torch.no_grad():
-            self.log_logit_scale.copy_(scalars["log_logit_scale"])
-            self.num_steps.copy_(scalars["num_steps"])
-
-    def param_groups(self, weight_decay: float) -> list[dict[str, Any]]:
-        """AdamW groups: decay on weight matrices, none on biases, norms and the logit scale."""
-        return weight_decay_groups(self, weight_decay)
-
     @torch.no_grad()
-    def after_step(self) -> None:
-        """Call after each optimiser step: clamps ``log s`` to ``<= ln 100`` and counts the step."""
+    def record_step(self) -> None:
+        """After each optimiser step: clamps ``log s`` to ``<= ln 100`` and counts the step."""
         self.log_logit_scale.clamp_(max=self.max_log_logit_scale)
         self.num_steps += 1
 
@@ -375,7 +350,7 @@ class ContrastivePretrainer(nn.Module):
 
     # ------------------------------------------------------------------ export
 
-    def export(self) -> tuple[CLIPFusion, nn.Module]:
+    def policy_parts(self) -> tuple[CLIPFusion, nn.Module]:
         """The policy-time parts: ``(fusion, tactile_encoder)``, copies detached from training.
 
         The fusion's projection is frozen (``requires_grad=False``) and records the number of
@@ -477,7 +452,7 @@ class CLIPTaskConfig:
 
 
 def _vision_encoder(config: CLIPTaskConfig) -> nn.Module:
-    from ..encoders.resnet import ResNetEncoder
+    from ..encoders.resnet import TimmCNNEncoder
 
     if config.vision_checkpoint is None:
         return create_camera_encoder(config.vision_backbone, pretrained=config.vision_pretrained)
@@ -488,7 +463,7 @@ def _vision_encoder(config: CLIPTaskConfig) -> nn.Module:
         saved = from_pretrained(path)
         if isinstance(saved, ObservationEncoder):
             return saved.camera_encoder
-        if isinstance(saved, ResNetEncoder):
+        if isinstance(saved, TimmCNNEncoder):
             return saved
         raise TypeError(
             f"vision_checkpoint {path} holds a {type(saved).__name__}; expected an "
@@ -581,7 +556,8 @@ class CLIPTask(TrainingTask):
         return self.sampler
 
     def param_groups(self) -> list[dict[str, Any]]:
-        return self.pretrainer.param_groups(self.config.weight_decay)
+        """AdamW groups: decay on weight matrices, none on biases, norms and the logit scale."""
+        return weight_decay_groups(self.pretrainer, self.config.weight_decay)
 
     def optimizer_defaults(self) -> dict[str, Any]:
         return {"lr": self.config.lr}
@@ -590,16 +566,37 @@ class CLIPTask(TrainingTask):
         return self.pretrainer(batch)
 
     def after_step(self, step: int) -> None:
-        self.pretrainer.after_step()
+        self.pretrainer.record_step()
 
     def training_state(self) -> dict[str, Any]:
-        return self.pretrainer.training_state()
+        """The trained parts' state dicts and the pretrainer's scalars (``log s``, step count)."""
+        p = self.pretrainer
+        state: dict[str, Any] = {k: m.state_dict() for k, m in p.trainable_modules().items()}
+        state["scalars"] = {
+            "log_logit_scale": p.log_logit_scale.detach().clone(),
+            "num_steps": p.num_steps.clone(),
+        }
+        return state
 
     def load_training_state(self, state: Mapping[str, Any], model_dir: Path) -> None:
-        self.pretrainer.load_training_state(state)
+        """Strictly restore :meth:`training_state` (every part, every key)."""
+        p = self.pretrainer
+        expected = set(p.trainable_modules()) | {"scalars"}
+        if set(state) != expected:
+            raise ValueError(
+                f"training state holds parts {sorted(state)}, this pretrainer has {sorted(expected)}"
+            )
+        for name, module in p.trainable_modules().items():
+            load_state_dict_strict(module, state[name], source=f"training state [{name}]")
+        scalars = state["scalars"]
+        if set(scalars) != {"log_logit_scale", "num_steps"}:
+            raise ValueError(f"training state scalars: unexpected keys {sorted(scalars)}")
+        with torch.no_grad():
+            p.log_logit_scale.copy_(scalars["log_logit_scale"])
+            p.num_steps.copy_(scalars["num_steps"])
 
     def export(self, directory: Path) -> None:
-        fusion, encoder = self.pretrainer.export()
+        fusion, encoder = self.pretrainer.policy_parts()
         fusion.cpu().save_pretrained(directory / "fusion")
         # Registry encoders save themselves (PretrainedMixin).
         cast(PretrainedMixin, encoder.cpu()).save_pretrained(directory / "tactile_encoder")
@@ -609,15 +606,15 @@ class CLIPTask(TrainingTask):
             self.data.close()
 
 
+@register_task("clip_r")
 class CLIPRTask(CLIPTask):
     """Task ``clip_r``: random cross-trajectory batches (paper: 256)."""
 
-    name = "clip_r"
     default_batch_size = 256
 
 
+@register_task("clip_t")
 class CLIPTTask(CLIPTask):
     """Task ``clip_t``: time-aware one-trajectory-per-task batches (paper: 32)."""
 
-    name = "clip_t"
     default_batch_size = 32

@@ -39,6 +39,7 @@ from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
 from .encoder_task import EncoderPretrainTask, PretrainObjective, ema_update
+from .registry import register_task
 
 
 @dataclass
@@ -226,7 +227,8 @@ class DINOObjective(PretrainObjective):
         )
         return x, g_masks, l_masks[: cfg.num_local]
 
-    def begin_step(self, step: int) -> None:
+    def schedule(self, step: int) -> None:
+        """The teacher temperature of step ``step`` (0-based; warm-up, then constant)."""
         self._temp = self.config.teacher_temperature(step)
 
     def _embed(self, encoder: SparshEncoder, x: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
@@ -263,7 +265,9 @@ class DINOObjective(PretrainObjective):
         self._center_count += t_out.shape[0]
 
     @torch.no_grad()
-    def end_step(self) -> None:
+    def update_center(self) -> None:
+        """Move the centre towards the mean teacher output of the step's micro-batches,
+        all-reduced over the processes (every rank then holds the same centre)."""
         if self._center_sum is None:
             return
         total = self._center_sum
@@ -275,12 +279,14 @@ class DINOObjective(PretrainObjective):
         self.center.mul_(m).add_(total / count, alpha=1.0 - m)
         self._center_sum, self._center_count = None, 0
 
-    def after_step(self, step: int) -> None:
+    def update_teacher(self) -> None:
+        """One EMA step of the teacher encoder and head towards the student's."""
         ema_update(
             [(self.encoder, self.teacher_encoder), (self.head, self.teacher_head)], self.config.ema
         )
 
 
+@register_task("sparsh")
 class DINOTask(EncoderPretrainTask):
     """Task ``sparsh``: DINO continuation from the released weights (or ``init``).
 
@@ -288,9 +294,9 @@ class DINOTask(EncoderPretrainTask):
     the hub weights are not fetched.
     """
 
-    name = "sparsh"
     encoders = ("sparsh", "sparsh_small", "sparsh_base")
     objective_config_class = DINOObjectiveConfig
+    objective: DINOObjective
 
     def build_objective(self) -> DINOObjective:
         c = self.config
@@ -301,6 +307,15 @@ class DINOTask(EncoderPretrainTask):
         )
         # The tasks' encoders are SparshEncoders; DINOObjective refuses anything else.
         return DINOObjective(cast(SparshEncoder, encoder), self.objective_config())
+
+    def begin_step(self, step: int) -> None:
+        self.objective.schedule(step)
+
+    def end_step(self) -> None:
+        self.objective.update_center()
+
+    def after_step(self, step: int) -> None:
+        self.objective.update_teacher()
 
 
 __all__ = [

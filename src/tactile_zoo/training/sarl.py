@@ -19,17 +19,18 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass, replace
-from typing import cast
+from typing import Any, cast
 
 import torch
 from torch import nn
 
-from ..encoders.resnet import ResNetEncoder
+from ..encoders.resnet import TimmCNNEncoder
 from ..protocols import ColorOrder
 from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
 from .encoder_task import EncoderPretrainTask, PretrainObjective, ema_update
+from .registry import register_task
 from .sarl_losses import (
     PrototypeDistributionLoss,
     RegionAffinityLoss,
@@ -88,11 +89,11 @@ def mlp(in_dim: int, hidden: int, out_dim: int, *, bn_last: bool = False) -> nn.
 
 
 def resnet_pyramid(
-    encoder: ResNetEncoder, x: torch.Tensor
+    encoder: TimmCNNEncoder, x: torch.Tensor
 ) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """Pooled ``h (B, 512)`` and ``[layer2, layer3, layer4]`` maps of a ResNet tactile encoder.
 
-    ``encoder`` is a :class:`~tactile_zoo.encoders.resnet.ResNetEncoder` (timm ResNet in
+    ``encoder`` is a :class:`~tactile_zoo.encoders.resnet.TimmCNNEncoder` (timm ResNet in
     ``encoder.backbone``); ``x`` is ``(B, 3, H, W)``.
     """
     bb = encoder.backbone
@@ -104,7 +105,7 @@ def resnet_pyramid(
     return f4.mean(dim=(2, 3)), [f2, f3, f4]
 
 
-def _channels(encoder: ResNetEncoder, layer: str) -> int:
+def _channels(encoder: TimmCNNEncoder, layer: str) -> int:
     for info in encoder.backbone.feature_info:
         if info["module"] == layer:
             return int(info["num_chs"])
@@ -119,11 +120,11 @@ class SARLObjective(PretrainObjective):
     ``parts`` holds ``byol``, ``sal``, ``ppda``, ``ram`` (detached scalars).
     """
 
-    encoder: ResNetEncoder
+    encoder: TimmCNNEncoder
 
     def __init__(
         self,
-        encoder: ResNetEncoder,
+        encoder: TimmCNNEncoder,
         config: SARLObjectiveConfig | None = None,
         augment: ViewAugmentConfig | None = None,
     ) -> None:
@@ -180,11 +181,6 @@ class SARLObjective(PretrainObjective):
         x1, x2, m1, m2 = self.augment(x, generator)
         return x1, x2, m1.to_dict(), m2.to_dict()
 
-    def param_groups(self, lr: float, weight_decay: float) -> list[dict[str, object]]:
-        # Upstream decays every trainable tensor (encoder, heads, prototypes) alike.
-        params = [p for p in self.parameters() if p.requires_grad]
-        return [{"params": params, "lr": lr, "weight_decay": weight_decay}]
-
     def forward(
         self,
         x1: torch.Tensor,
@@ -213,25 +209,36 @@ class SARLObjective(PretrainObjective):
         parts = {"byol": global_loss, "sal": sal, "ppda": ppda, "ram": ram}
         return loss, {k: v.detach() for k, v in parts.items()}
 
-    def after_step(self, step: int) -> None:
+    def update_target(self) -> None:
+        """One EMA step of the target encoder and projector towards the online ones."""
         ema_update(
             [(self.encoder, self.target_encoder), (self.projector, self.target_projector)],
             self.config.ema,
         )
 
 
+@register_task("sarl")
 class SARLTask(EncoderPretrainTask):
     """Task ``sarl``: SARL from scratch (or continued from ``init``, a SARL checkpoint)."""
 
-    name = "sarl"
     encoders = ("sarl",)
     objective_config_class = SARLObjectiveConfig
+    objective: SARLObjective
 
     def build_objective(self) -> SARLObjective:
         c = self.config
         encoder = create_encoder(self.encoder_name, checkpoint=c.init, **c.encoder_kwargs)
-        # A ``sarl`` encoder is a ResNetEncoder; SARLObjective refuses anything else.
-        return SARLObjective(cast(ResNetEncoder, encoder), self.objective_config())
+        # A ``sarl`` encoder is a TimmCNNEncoder; SARLObjective refuses anything else.
+        return SARLObjective(cast(TimmCNNEncoder, encoder), self.objective_config())
+
+    def param_groups(self) -> list[dict[str, Any]]:
+        # Upstream decays every trainable tensor (encoder, heads, prototypes) alike.
+        lr, weight_decay = self._lr_wd()
+        params = [p for p in self.objective.parameters() if p.requires_grad]
+        return [{"params": params, "lr": lr, "weight_decay": weight_decay}]
+
+    def after_step(self, step: int) -> None:
+        self.objective.update_target()
 
 
 __all__ = ["SARLObjective", "SARLObjectiveConfig", "SARLTask", "mlp", "resnet_pyramid"]

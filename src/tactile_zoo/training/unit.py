@@ -51,13 +51,12 @@ from ..registry import create_encoder
 from ..transforms import TactilePipeline, for_encoder
 from ..validation import check_images
 from .encoder_task import EncoderPretrainTask, PretrainObjective
+from .registry import register_task
 
 logger = logging.getLogger(__name__)
 
 #: Prefixes of a VQModel checkpoint that belong to the downstream encoder.
 ENCODER_PREFIXES = ("encoder.", "quant_conv.", "quantize.")
-#: Prefixes of the autoencoder half that only pretraining uses.
-DECODER_PREFIXES = ("decoder.", "post_quant_conv.")
 #: Loss modules (LPIPS, discriminator, logvar), dropped by name: their terms are off.
 LOSS_PREFIX = "loss."
 
@@ -256,10 +255,10 @@ class UniTObjective(PretrainObjective):
         logger.info("loaded VQGAN weights from %s", path)
 
 
+@register_task("unit")
 class UniTTask(EncoderPretrainTask):
     """Task ``unit``: fine-tune the VQGAN from ``init`` (UniT's released ``.ckpt``)."""
 
-    name = "unit"
     encoders = ("unit",)
     objective_config_class = UniTObjectiveConfig
 
