@@ -467,7 +467,7 @@ def test_a_missing_local_path_is_file_not_found_at_once(
     def no_hub(*args: object, **kwargs: object) -> None:
         raise AssertionError(f"a hub request for the local path {text!r}")
 
-    monkeypatch.setattr("tactile_zoo.hub.hub_download", no_hub)
+    monkeypatch.setattr("tactile_zoo.hub.pretrained.hub_download", no_hub)
     with pytest.raises(FileNotFoundError, match="no such local folder or file"):
         tz.from_pretrained(text)
 

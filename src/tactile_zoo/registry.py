@@ -34,7 +34,6 @@ from .hub import (
     CheckpointFormatError,
     PretrainedMixin,
     WeightSource,
-    _dataclass_hint,
     check_saved_identity,
     init_kwargs,
     load_pretrained,
@@ -43,6 +42,7 @@ from .hub import (
     set_config_builder,
     to_jsonable,
 )
+from .hub.pretrained import _dataclass_hint
 from .protocols import Fusion, TactileEncoder, check_encoder, check_fusion
 from .validation import unknown_field_error
 

@@ -1,0 +1,486 @@
+"""Our saved-folder format: ``save_pretrained`` / ``from_pretrained`` and constructor capture.
+
+A folder holds ``config.json`` (what to build: ``kind``, ``name`` and ``kwargs``) and
+``model.safetensors`` (the state dict). It is read from a local folder, a local
+``model.safetensors`` file (with ``config.json`` beside it) or a hub repository id, optionally
+pinned to a revision. Upstream checkpoints go through each component's key mapping. Loading is
+strict by default.
+
+What a ``kind`` means and how a config becomes a module is :mod:`tactile_zoo.registry`'s
+business. :class:`PretrainedMixin` records what built a module and hands configs it reads to the
+builder the registry installs with :func:`set_config_builder`: hub sits below the registry and
+never imports it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import inspect
+import json
+import logging
+import os
+import typing
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from ..constants import CONFIG_NAME, WEIGHTS_NAME
+from .download import (
+    HUB_PREFIX,
+    hub_download,
+    hub_repo_id,
+    missing_path_message,
+)
+from .state_dict import (
+    CheckpointFormatError,
+    StateDict,
+    load_state_dict_strict,
+    read_state_dict,
+)
+
+logger = logging.getLogger(__name__)
+
+#: Version of the config.json layout written by :meth:`PretrainedMixin.save_pretrained`.
+FORMAT_VERSION = 1
+
+ModuleT = TypeVar("ModuleT", bound="PretrainedMixin")
+
+
+class CheckpointConfigError(ValueError):
+    """A saved folder's ``config.json`` describes another component (``clip_t`` loaded as
+    ``clip_r``), or another configuration of it, than the module its weights are loaded into."""
+
+
+#: Builds the (unloaded) module a ``config.json`` mapping describes.
+ConfigBuilder = Callable[[Mapping[str, Any]], nn.Module]
+_config_builder: ConfigBuilder | None = None
+
+#: Marks a constructor argument that is itself a component, stored as its own config.
+COMPONENT_ARG = "__component__"
+
+
+def set_config_builder(builder: ConfigBuilder) -> None:
+    """Install the function :meth:`PretrainedMixin.from_pretrained` builds configs with; the
+    registry does so on import, and ``import tactile_zoo`` always imports the registry."""
+    global _config_builder
+    _config_builder = builder
+
+
+def _installed_builder() -> ConfigBuilder:
+    if _config_builder is None:
+        raise RuntimeError("no config builder installed: import tactile_zoo.registry first")
+    return _config_builder
+
+
+def resolve_pretrained(
+    path_or_id: str | Path, *, revision: str | None = None, cache_dir: str | Path | None = None
+) -> tuple[Path, Path]:
+    """The local ``(config.json, model.safetensors)`` of a saved folder, file or hub id.
+
+    Which one ``path_or_id`` names is :func:`~tactile_zoo.hub.download.hub_repo_id`'s rule: a
+    ``Path`` or a string that looks like a path is local and must exist; a hub id is
+    ``"hf-hub:org/name"``, or ``"org/name"`` that is not a local path.
+
+    Raises:
+        FileNotFoundError: at once for a missing local path (naming close matches), or when a
+            hub file cannot be had (see :func:`~tactile_zoo.hub.download.hub_download`).
+    """
+    repo = hub_repo_id(path_or_id)
+    if repo is not None:
+        try:
+            config = hub_download(repo, CONFIG_NAME, revision=revision, cache_dir=cache_dir)
+            weights = hub_download(repo, WEIGHTS_NAME, revision=revision, cache_dir=cache_dir)
+        except FileNotFoundError as err:
+            if str(path_or_id).startswith(HUB_PREFIX):
+                raise
+            raise FileNotFoundError(
+                f"{path_or_id!r} is no local path, so it was read as a hub repository id: {err}"
+            ) from err
+    else:
+        path = Path(path_or_id).expanduser()
+        if path.is_dir():
+            config, weights = path / CONFIG_NAME, path / WEIGHTS_NAME
+        elif path.is_file():
+            config, weights = path.parent / CONFIG_NAME, path
+        else:
+            raise FileNotFoundError(missing_path_message(path_or_id))
+    for f in (config, weights):
+        if not f.is_file():
+            raise FileNotFoundError(
+                f"{f} not found: a tactile_zoo checkpoint is a folder with {CONFIG_NAME} and "
+                f"{WEIGHTS_NAME} (written by save_pretrained)"
+            )
+    return config, weights
+
+
+def read_config(config_path: str | Path) -> dict[str, Any]:
+    """Read a tactile_zoo ``config.json`` and check its layout (not whether its kind exists)."""
+    config_path = Path(config_path)
+    try:
+        cfg = json.loads(config_path.read_text())
+    except json.JSONDecodeError as err:
+        raise CheckpointFormatError(f"{config_path} is not valid JSON: {err}") from err
+    missing = [k for k in ("kind", "name", "kwargs") if k not in cfg]
+    if missing or not isinstance(cfg["kwargs"], dict):
+        raise CheckpointFormatError(
+            f"{config_path} is not a tactile_zoo config: expected keys kind, name and kwargs "
+            f"(a mapping), missing {missing}"
+        )
+    return cfg
+
+
+def saved_config(path: str | Path) -> dict[str, Any] | None:
+    """The ``config.json`` of a folder written by ``save_pretrained`` (or of the
+    ``model.safetensors`` file in one), or ``None`` for anything else (upstream checkpoints).
+
+    Raises:
+        CheckpointFormatError: a folder holds both files but its ``config.json`` is not ours.
+    """
+    path = Path(path)
+    if path.is_dir():
+        if (path / CONFIG_NAME).is_file() and (path / WEIGHTS_NAME).is_file():
+            return read_config(path / CONFIG_NAME)
+        return None
+    if path.name != WEIGHTS_NAME or not (path.parent / CONFIG_NAME).is_file():
+        return None
+    # A hub snapshot of upstream weights may hold the upstream library's own config.json.
+    try:
+        return read_config(path.parent / CONFIG_NAME)
+    except (CheckpointFormatError, UnicodeDecodeError):
+        return None
+
+
+def check_saved_identity(saved: Mapping[str, Any], kind: str, name: str, source: str) -> None:
+    """Refuse loading the folder ``source`` (its config ``saved``) as ``kind`` ``name``.
+
+    Raises:
+        CheckpointConfigError: the folder holds another kind or name of component.
+    """
+    if (saved["kind"], saved["name"]) == (kind, name):
+        return
+    how = (
+        f"create_{saved['kind']}({saved['name']!r}, checkpoint=...)"
+        if saved["kind"] in ("encoder", "fusion")
+        else "tactile_zoo.from_pretrained"
+    )
+    raise CheckpointConfigError(
+        f"{source} holds the {saved['kind']} {saved['name']!r}, not the {kind} {name!r}: its "
+        f"weights were trained as {saved['name']!r}; load the folder with {how}"
+    )
+
+
+def config_differences(module: nn.Module, saved: Mapping[str, Any]) -> list[tuple[str, Any, Any]]:
+    """``(field, saved value, module's value)`` for every architecture or preprocessing
+    setting where ``module`` differs from the module the ``config.json`` mapping ``saved``
+    builds.
+
+    Components with a dataclass ``config`` are compared field by field (defaults included, so
+    ``img_size=224`` against a folder saved at 64 is found although the folder lists only its
+    overrides): the saved one is built on the meta device, which allocates nothing. Others
+    compare the constructor arguments both record.
+    """
+    ours = getattr(module, "config", None)
+    if dataclasses.is_dataclass(ours) and not isinstance(ours, type):
+        try:
+            with torch.device("meta"):
+                theirs = getattr(_installed_builder()(saved), "config", None)
+            if type(theirs) is type(ours):
+                a, b = to_jsonable(ours), to_jsonable(theirs)
+                return [(k, b[k], a[k]) for k in a if a[k] != b[k]]
+        except (TypeError, ValueError, KeyError, RuntimeError, NotImplementedError):
+            pass  # a config this version cannot build on meta: compare the arguments below
+    own = _own_config(module)
+    if own is None:
+        return []
+    mine, stored = own["kwargs"], saved["kwargs"]
+    return [
+        (k, stored[k], mine[k]) for k in sorted(set(mine) & set(stored)) if mine[k] != stored[k]
+    ]
+
+
+def _own_config(module: nn.Module) -> dict[str, Any] | None:
+    if not isinstance(module, PretrainedMixin):
+        return None
+    try:
+        return module.pretrained_config()
+    except (ValueError, TypeError):  # a class outside tactile_zoo, or unstorable arguments
+        return None
+
+
+def _check_saved_config(
+    module: nn.Module, saved: Mapping[str, Any], source: str, strict: bool
+) -> None:
+    own = _own_config(module)
+    if own is not None:
+        check_saved_identity(saved, own["kind"], own["name"], source)
+    differences = config_differences(module, saved)
+    if not differences:
+        return
+    shown = "; ".join(f"{k}: folder {old!r}, this module {new!r}" for k, old, new in differences)
+    message = (
+        f"{source}: its {CONFIG_NAME} builds {saved['kind']} {saved['name']!r} differently from "
+        f"the module being loaded ({shown}). A saved folder rebuilds from its own config: drop "
+        "the contradicting argument (create_encoder, create_fusion and tactile_zoo.build read "
+        "the folder's config) or pass the folder's value"
+    )
+    if strict:
+        raise CheckpointConfigError(message)
+    logger.warning("%s (loading anyway because strict=False)", message)
+
+
+def _umask() -> int:
+    try:  # Linux reports it without changing it; os.umask would briefly change it for all threads
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def load_pretrained(
+    path_or_id: str | Path,
+    build: ConfigBuilder,
+    *,
+    revision: str | None = None,
+    strict: bool = True,
+    cache_dir: str | Path | None = None,
+) -> nn.Module:
+    """Read a saved folder (see :func:`resolve_pretrained`), ``build`` its config, load its weights.
+
+    Raises:
+        FileNotFoundError: no such folder, file or hub file.
+        CheckpointFormatError: ``config.json`` is malformed or names no known component.
+        CheckpointMismatchError: ``strict`` and the weights do not match the built module.
+    """
+    config_path, weights_path = resolve_pretrained(
+        path_or_id, revision=revision, cache_dir=cache_dir
+    )
+    cfg = read_config(config_path)
+    module = build(cfg)
+    load_state_dict_strict(
+        module, load_file(str(weights_path), device="cpu"), strict=strict, source=str(weights_path)
+    )
+    logger.info("loaded %s %r from %s", cfg["kind"], cfg["name"], weights_path)
+    for part in module.modules():  # every component inside now holds saved weights too
+        if isinstance(part, PretrainedMixin):
+            part.weights_source = str(weights_path)
+    return module
+
+
+def to_jsonable(value: Any) -> Any:
+    """Convert constructor arguments to JSON types (tuples -> lists, dataclasses -> dicts)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return to_jsonable(dataclasses.asdict(value))
+    if isinstance(value, Mapping):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, bool | int | float | str) or value is None:
+        return value
+    raise TypeError(
+        f"cannot store argument of type {type(value).__name__} in config.json; "
+        "pass JSON-compatible values (numbers, strings, lists, dicts)"
+    )
+
+
+def _recording(init: Callable[..., None]) -> Callable[..., None]:
+    @functools.wraps(init)
+    def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
+        # Only the outermost constructor records: the super().__init__ calls it makes find the
+        # slot taken. object.__setattr__ because nn.Module.__init__ has not run yet.
+        if "_tz_init_args" not in self.__dict__:
+            object.__setattr__(self, "_tz_init_args", (args, kwargs))
+        init(self, *args, **kwargs)
+
+    __init__._tz_records = True  # type: ignore[attr-defined]
+    return __init__
+
+
+def _dataclass_hint(cls: type[Any], param: str) -> type | None:
+    """The dataclass that ``cls.__init__`` annotates ``param`` with (``Config`` or
+    ``Config | None``), or ``None``."""
+    try:
+        hint = typing.get_type_hints(inspect.unwrap(cls.__init__)).get(param)
+    except (NameError, TypeError):  # an annotation that cannot be resolved at runtime
+        return None
+    found = [
+        t
+        for t in (hint, *typing.get_args(hint))
+        if isinstance(t, type) and dataclasses.is_dataclass(t)
+    ]
+    return found[0] if len(found) == 1 else None
+
+
+def init_kwargs(cls: type, kwargs: Mapping[str, Any], build: ConfigBuilder) -> dict[str, Any]:
+    """Constructor arguments of ``cls`` from a class config's ``kwargs``: the inverse of
+    :meth:`PretrainedMixin.pretrained_config` (dataclasses rebuilt from ``__init__``'s
+    annotations, nested components through ``build``)."""
+    out = {}
+    for name, value in kwargs.items():
+        if isinstance(value, Mapping) and set(value) == {COMPONENT_ARG}:
+            value = build(value[COMPONENT_ARG])
+        elif isinstance(value, Mapping) and (config_type := _dataclass_hint(cls, name)):
+            value = config_type(**value)
+        out[name] = value
+    return out
+
+
+class PretrainedMixin:
+    """``save_pretrained`` / ``from_pretrained`` and checkpoint key mapping for a component.
+
+    Every subclass records the arguments of its constructor (as huggingface_hub's
+    ``ModelHubMixin`` does), so any instance can be saved: a module built by the registry
+    writes its registry name and overrides, any other writes its class path and arguments.
+    Arguments must be JSON values, dataclasses annotated as such in ``__init__``, or other
+    components.
+
+    Subclasses override :meth:`checkpoint_filter` to map an upstream state dict onto their own
+    key names (like timm's ``checkpoint_filter_fn``), or :meth:`read_checkpoint` for
+    multi-file layouts.
+    """
+
+    #: Where the weights came from (a file, folder or hub path), ``None`` while they are the
+    #: random initialisation: the guard against training on a frozen random encoder reads it.
+    weights_source: str | None = None
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        # Wrap the constructor the class uses, its own or one inherited from a non-mixin base;
+        # one inherited from a recording class already records.
+        if not getattr(cls.__init__, "_tz_records", False):
+            cls.__init__ = _recording(cls.__init__)  # type: ignore[method-assign]
+
+    def pretrained_config(self) -> dict[str, Any]:
+        """What ``config.json`` stores: the registry's record ``{kind, name, kwargs}`` when the
+        module was built by name, else ``{"kind": "class", "name": <class path>, "kwargs"}``.
+
+        Raises:
+            ValueError: the class lives outside tactile_zoo or was called with ``*args``.
+            TypeError: an argument cannot be stored as JSON.
+        """
+        built = self.__dict__.get("_tz_build_config")
+        if built is not None:
+            return built
+        cls = type(self)
+        path = f"{cls.__module__}.{cls.__qualname__}"
+        if not cls.__module__.startswith("tactile_zoo.") or "<locals>" in path:
+            raise ValueError(
+                f"{path} cannot be rebuilt from config.json: only tactile_zoo classes load by "
+                "class path; register a builder (register_encoder, register_fusion) instead"
+            )
+        args, kwargs = self.__dict__.get("_tz_init_args", ((), {}))
+        bound = inspect.signature(cls.__init__).bind(self, *args, **kwargs)
+        stored: dict[str, Any] = {}
+        for name, value in list(bound.arguments.items())[1:]:
+            kind = bound.signature.parameters[name].kind
+            if kind is inspect.Parameter.VAR_POSITIONAL:
+                raise ValueError(f"{path}: *{name} arguments cannot be stored in config.json")
+            for key, v in (
+                value.items() if kind is inspect.Parameter.VAR_KEYWORD else [(name, value)]
+            ):
+                stored[key] = self._store_arg(cls, key, v)
+        return {"kind": "class", "name": path, "kwargs": stored}
+
+    @staticmethod
+    def _store_arg(cls: type, name: str, value: Any) -> Any:
+        if isinstance(value, PretrainedMixin):
+            return {COMPONENT_ARG: value.pretrained_config()}
+        if dataclasses.is_dataclass(value) and _dataclass_hint(cls, name) is not type(value):
+            raise TypeError(
+                f"{cls.__name__}({name}=...): a {type(value).__name__} is stored only when "
+                f"__init__ annotates {name} with it"
+            )
+        return to_jsonable(value)
+
+    def save_pretrained(self, directory: str | Path) -> Path:
+        """Write ``config.json`` (see :meth:`pretrained_config`) and ``model.safetensors`` to
+        ``directory``; return it."""
+        assert isinstance(self, nn.Module)
+        cfg = {**self.pretrained_config(), "format_version": FORMAT_VERSION}
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
+        save_file(tensors, str(directory / WEIGHTS_NAME), metadata={"format": "pt"})
+        # safetensors writes through a private temporary file (mode 0600): give the weights the
+        # mode of any other file the user writes, so a shared run folder is readable.
+        os.chmod(directory / WEIGHTS_NAME, 0o666 & ~_umask())
+        (directory / CONFIG_NAME).write_text(json.dumps(cfg, indent=2, sort_keys=True) + "\n")
+        logger.info("saved %s %r to %s", cfg["kind"], cfg["name"], directory)
+        return directory
+
+    @classmethod
+    def from_pretrained(
+        cls: type[ModuleT],
+        path_or_id: str | Path,
+        *,
+        revision: str | None = None,
+        strict: bool = True,
+        cache_dir: str | Path | None = None,
+    ) -> ModuleT:
+        """Load a component saved by ``save_pretrained`` (see :func:`load_pretrained`).
+
+        Raises:
+            TypeError: the folder holds another class of component.
+        """
+        # object: an nn.Module that is (checked here) also the mixin subclass ``cls``.
+        module: object = load_pretrained(
+            path_or_id, _installed_builder(), revision=revision, strict=strict, cache_dir=cache_dir
+        )
+        if not isinstance(module, cls):
+            raise TypeError(
+                f"{path_or_id} holds a {type(module).__name__}, not a {cls.__name__}; "
+                "use tactile_zoo.from_pretrained to load any component"
+            )
+        return module
+
+    def checkpoint_filter(self, state_dict: StateDict) -> StateDict:
+        """Map an upstream state dict to this module's key names (identity by default)."""
+        return state_dict
+
+    def read_checkpoint(self, path: Path) -> StateDict:
+        """Read the upstream checkpoint at ``path`` into this module's key layout."""
+        if path.is_dir():
+            raise CheckpointFormatError(
+                f"{type(self).__name__} takes a checkpoint file, got the folder {path} "
+                f"(a folder must hold {CONFIG_NAME} and {WEIGHTS_NAME} from save_pretrained)"
+            )
+        return self.checkpoint_filter(read_state_dict(path))
+
+    def load_checkpoint(self, path: str | Path, *, strict: bool = True) -> None:
+        """Load a checkpoint: our own saved folder, or an upstream file through the key mapping.
+
+        A folder from ``save_pretrained`` (or its ``model.safetensors``) must hold this very
+        component: another kind or name (a ``clip_t`` fusion loaded into ``clip_r``) raises, and
+        so does a configuration that differs from the folder's (``img_size`` 224 against a
+        folder saved at 64), because such weights often load without any key mismatch.
+
+        Raises:
+            FileNotFoundError: ``path`` does not exist.
+            CheckpointConfigError: the folder holds another component or configuration (with
+                ``strict=False`` a configuration difference is only logged).
+            CheckpointMismatchError: ``strict`` and the keys or shapes do not match.
+        """
+        assert isinstance(self, nn.Module)
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"checkpoint not found: {path}")
+        saved = saved_config(path)
+        if saved is not None:
+            _check_saved_config(self, saved, str(path), strict)
+            weights = path / WEIGHTS_NAME if path.is_dir() else path
+            state_dict = load_file(str(weights), device="cpu")
+        else:
+            state_dict = self.read_checkpoint(path)
+        load_state_dict_strict(self, state_dict, strict=strict, source=str(path))
+        for part in self.modules():
+            if isinstance(part, PretrainedMixin):
+                part.weights_source = str(path)
+        logger.info("loaded checkpoint %s into %s", path, type(self).__name__)
