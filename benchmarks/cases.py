@@ -20,6 +20,7 @@ import tactile_zoo as tz
 from tactile_zoo.act import ACTConfig, ACTPolicy
 from tactile_zoo.act.ensemble import TemporalEnsembler
 from tactile_zoo.encoders.batchnorm import live_fold_frozen_batchnorm
+from tactile_zoo.training.act import act_param_groups
 from tactile_zoo.training.speed import build_adamw, to_channels_last
 from tactile_zoo.transforms import for_encoder
 
@@ -268,7 +269,7 @@ def select_action(
             p.requires_grad_(flag)
     runner.reset()
     note = {"default": None, "plain": "fast_inference = False", "bf16": "fused_for_inference(bf16)"}
-    return (lambda: runner.select_action(batch)), flops, note[variant]
+    return (lambda: runner.select_action_from_batch(batch)), flops, note[variant]
 
 
 def train_step(
@@ -296,7 +297,7 @@ def train_step(
     g = torch.Generator().manual_seed(2)
     batch["action"] = torch.randn(sizes.train_batch, k, ACTION_DIM, generator=g).to(device)
     batch["action_is_pad"] = torch.zeros(sizes.train_batch, k, dtype=torch.bool, device=device)
-    optimizer = build_adamw(policy.param_groups())
+    optimizer = build_adamw(act_param_groups(policy))
     params = [p for group in optimizer.param_groups for p in group["params"]]
     clip = policy.config.grad_clip_norm
 

@@ -101,12 +101,12 @@ def main(argv: list[str] | None = None) -> int:
     plain.requires_grad_(False)  # FlopCounterMode's module tracker trips on leaf parameters
     flops = step_flops(lambda: plain.predict_action_chunk(batch))
     timers: dict[str, Timer] = {
-        "default": Timer(lambda: policy.select_action(batch), nullcontext),
-        "plain": Timer(lambda: plain.select_action(batch), nullcontext),
+        "default": Timer(lambda: policy.select_action_from_batch(batch), nullcontext),
+        "plain": Timer(lambda: plain.select_action_from_batch(batch), nullcontext),
     }
     if use_bf16:
         low = policy.fused_for_inference(dtype=torch.bfloat16)
-        timers["bf16"] = Timer(lambda: low.select_action(batch), nullcontext)
+        timers["bf16"] = Timer(lambda: low.select_action_from_batch(batch), nullcontext)
     lerobot_flops = None
     if args.lerobot:
         found = lerobot_step(torch.Generator().manual_seed(1))

@@ -205,7 +205,7 @@ def measure(
         return torch.autocast("cpu", dtype=torch.bfloat16)
 
     flops = step_flops(lambda: runner.predict_action_chunk(batch))
-    ours = Timer(lambda: runner.select_action(batch), nullcontext)
+    ours = Timer(lambda: runner.select_action_from_batch(batch), nullcontext)
     ours_bf16 = None
     if args.bf16:
         if args.no_fuse:
@@ -214,7 +214,7 @@ def measure(
         else:
             # Weights cast to bf16 once; the copy enters autocast itself.
             low, low_context = policy.fused_for_inference(dtype=torch.bfloat16), nullcontext
-        ours_bf16 = Timer(lambda: low.select_action(batch), low_context)
+        ours_bf16 = Timer(lambda: low.select_action_from_batch(batch), low_context)
     rounds = max(1, args.rounds)
     per_round = max(1, args.repeats // rounds)
     for _ in range(rounds):

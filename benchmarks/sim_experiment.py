@@ -113,13 +113,13 @@ def evaluate(args: argparse.Namespace, export: str) -> dict[str, Any]:
     from tactile_zoo.sim.env import SimStation
 
     policy = ACTPolicy.from_pretrained(export)
-    pre = policy.preprocessor
+
     station = SimStation(
         args.task,
         seed=args.eval_seed,
-        cameras=tuple(pre.cameras),
+        cameras=policy.cameras,
         camera_hw=tuple(args.camera_hw),
-        tactile=bool(pre.tactile_sensors),
+        tactile=bool(policy.tactile_sensors),
     )
     runner = PolicyRunner(policy, station, num_background_frames=args.background)
     start, outcomes = time.perf_counter(), []

@@ -516,3 +516,20 @@ def test_saved_files_get_the_usual_umask_permissions(tmp_path: Path) -> None:
         os.umask(old)
     for name in ("model.safetensors", "config.json"):
         assert stat.S_IMODE((folder / name).stat().st_mode) == 0o644, name
+
+
+def test_the_hub_package_init_only_re_exports() -> None:
+    # Logic lives in named modules (pretrained, state_dict, download); __init__ imports them.
+    import ast
+
+    init = Path(tz.hub.__file__)
+    tree = ast.parse(init.read_text())
+    kinds = {type(node).__name__ for node in tree.body}
+    assert kinds <= {"Expr", "ImportFrom", "Assign"}, kinds
+    assert all(
+        isinstance(n, ast.ImportFrom) and n.level == 1
+        for n in tree.body
+        if "Import" in type(n).__name__
+    )
+    # Nothing public is defined elsewhere only to be re-exported under an older name.
+    assert "CONFIG_NAME" not in tz.hub.__all__ and "WEIGHTS_NAME" not in tz.hub.__all__

@@ -10,7 +10,8 @@ Layers, lowest first (a module may import its own layer and the ones below):
 2. observation
 3. act.*
 4. training.*, rollout.*, analysis: the consumers of built models, side by side. analysis
-   imports only core today (validation); it sits here, not in core, because probing embeddings
+   imports core (validation) and act (the attention analysis of a policy); it sits here, not in
+   core, because probing embeddings
    is a use of trained encoders and may come to need them, while nothing below should depend
    on it. Inside training the runtime never imports a task (``TASK_MODULES``): tasks plug into
    the runtime, so the runtime must stay usable without any one of them.

@@ -1,4 +1,4 @@
-"""Probing utilities for tactile embeddings (the paper's Tables I and II).
+"""Probing utilities for tactile embeddings (the paper's Tables I and II) and trained policies.
 
 - :func:`linear_probe`: how much of a target a linear map of the features explains, as the
   held-out coefficient of determination ``R^2`` of a closed-form ridge regression.
@@ -8,13 +8,19 @@
 
 Both compute in float64 on the CPU: they are analysis tools, and the eigen-decomposition and
 normal equations lose digits in float32 when features are strongly correlated.
+
+- :func:`attention_mass`: where an ACT policy's decoder looks (latent, state, each camera,
+  each tactile sensor).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 import torch
 
+from .act.model import ACT
 from .validation import check_finite
 
 ArrayLike = torch.Tensor | np.ndarray
@@ -138,4 +144,27 @@ def linear_probe(
     return 1.0 - ss_res / ss_tot
 
 
-__all__ = ["linear_probe", "participation_ratio"]
+@torch.no_grad()
+def attention_mass(model: ACT, batch: Mapping[str, torch.Tensor]) -> dict[str, float]:
+    """Share of an ACT model's (or policy's) decoder cross-attention falling on each input group.
+
+    Groups: ``"latent"``, ``"state"``, ``"camera.<name>"`` per camera and
+    ``"tactile.<name>"`` per tactile sensor (from ``obs_encoder.token_groups``). The
+    attention probabilities are averaged over batch, heads, queries and decoder layers, then
+    summed within each group; the shares add up to 1. Runs in eval mode (z = 0, no
+    dropout) and restores the previous mode.
+    """
+    was_training = model.training
+    model.eval()
+    try:
+        weights = model.cross_attention(batch)
+    finally:
+        model.train(was_training)
+    per_token = torch.stack([w.mean(dim=(0, 1, 2)) for w in weights]).mean(0)
+    groups = {"latent": slice(0, 1), "state": slice(1, 2)}
+    for name, sl in model.obs_encoder.token_groups.items():
+        groups[name] = slice(sl.start + 2, sl.stop + 2)
+    return {name: float(per_token[sl].sum()) for name, sl in groups.items()}
+
+
+__all__ = ["attention_mass", "linear_probe", "participation_ratio"]

@@ -490,7 +490,7 @@ def replay_closed_loop(
                 obs[TACTILE_PREFIX + s] = streams[s](frame).to(device)
         obs[STATE_KEY] = torch.from_numpy(qpos)[None].to(device)
         obs[GRIPPER_CLOSED_KEY] = torch.tensor([closure > 0.5], device=device)
-        action = policy.select_action(obs)[0].float().cpu().numpy()
+        action = policy.select_action_from_batch(obs)[0].float().cpu().numpy()
         step_ms.append((time.perf_counter() - start) * 1e3)
         states.append(qpos.copy())
         actions.append(action)

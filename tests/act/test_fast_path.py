@@ -10,6 +10,7 @@ import torch
 
 from tactile_zoo.act import ACTPolicy, fast_path
 from tactile_zoo.act.fast_path import SELF_CHECK_TOLERANCE, weight_fingerprint
+from tactile_zoo.training.act import act_param_groups
 
 from .tiny import ACTION_DIM, STATE_DIM, tiny_batch, tiny_policy
 
@@ -65,7 +66,7 @@ def test_eval_mode_serves_the_folded_copy_with_the_same_actions() -> None:
     torch.testing.assert_close(served, plain, atol=1e-5, rtol=1e-5)
     # Same copy on later steps: no rebuild while the weights stay.
     copy_id = id(path.copy)
-    policy.select_action(batch)
+    policy.select_action_from_batch(batch)
     assert id(path.copy) == copy_id
     # The copy is no submodule: state dict, parameters and saving are unchanged.
     assert not any("_default_path" in k for k in policy.state_dict())
@@ -96,7 +97,7 @@ def test_an_optimizer_step_and_train_mode_are_followed() -> None:
     before = policy.predict_action_chunk(batch)
     policy.train()
     assert policy._default_path.copy is None  # train() drops the copy
-    optimizer = torch.optim.AdamW(policy.param_groups(lr=1e-2, backbone_lr=1e-2))
+    optimizer = torch.optim.AdamW(act_param_groups(policy, lr=1e-2, backbone_lr=1e-2))
     loss, _ = policy(batch)
     loss.backward()
     optimizer.step()

@@ -33,9 +33,11 @@ from tactile_zoo.act import ACTPolicy
 from tactile_zoo.act.lerobot import (
     KEY_PREFIXES,
     LeRobotACT,
+    from_lerobot,
     read_lerobot_act,
     state_dict_from_lerobot,
     state_dict_to_lerobot,
+    to_lerobot,
 )
 from tactile_zoo.hub import CheckpointFormatError, CheckpointMismatchError
 from tactile_zoo.observation import ObservationEncoder
@@ -96,7 +98,7 @@ def _max_rel(chunk: torch.Tensor, case: str) -> float:
 
 @pytest.mark.parametrize("case", CASES)
 def test_same_chunk_as_lerobot(folders: dict[str, Path], case: str) -> None:
-    policy = ACTPolicy.from_lerobot(folders[case]).eval()
+    policy = from_lerobot(folders[case]).eval()
     inputs, expected, _ = _io(case)
     chunk = policy.predict_action_chunk(inputs)
     assert chunk.shape == expected.shape
@@ -109,7 +111,7 @@ def test_same_chunk_as_lerobot(folders: dict[str, Path], case: str) -> None:
 
 
 def test_loaded_config_and_layout(folders: dict[str, Path]) -> None:
-    policy = ACTPolicy.from_lerobot(folders["pre_norm"])
+    policy = from_lerobot(folders["pre_norm"])
     fixture = json.loads((FIXTURES / "fixture.json").read_text())["cases"]["pre_norm"]
     assert policy.obs_encoder.cameras == ("left", "right")
     assert policy.obs_encoder.tactile_encoder is None
@@ -130,9 +132,9 @@ def test_loaded_config_and_layout(folders: dict[str, Path]) -> None:
 
 @pytest.mark.parametrize("case", CASES)
 def test_round_trip_is_exact(folders: dict[str, Path], case: str, tmp_path: Path) -> None:
-    first = ACTPolicy.from_lerobot(folders[case]).eval()
-    written = first.to_lerobot(tmp_path / "out")
-    second = ACTPolicy.from_lerobot(written).eval()
+    first = from_lerobot(folders[case]).eval()
+    written = to_lerobot(first, tmp_path / "out")
+    second = from_lerobot(written).eval()
     assert second.config == first.config
     a, b = first.state_dict(), second.state_dict()
     assert a.keys() == b.keys()
@@ -155,7 +157,7 @@ def test_round_trip_of_a_tactile_zoo_policy(tmp_path: Path) -> None:
     batch = {f"observation.images.{c}": torch.rand(2, 3, 32, 64) for c in ("wrist", "side")}
     batch["observation.state"] = torch.randn(2, 5)
     chunk = policy.predict_action_chunk(batch)  # records the camera sizes LeRobot's config needs
-    back = ACTPolicy.from_lerobot(policy.to_lerobot(tmp_path / "lr")).eval()
+    back = from_lerobot(to_lerobot(policy, tmp_path / "lr")).eval()
     torch.testing.assert_close(back.predict_action_chunk(batch), chunk, rtol=1e-6, atol=1e-6)
     torch.testing.assert_close(back.state_std, policy.state_std, rtol=1e-6, atol=0)
     assert back.config.input_shapes == policy.config.input_shapes
@@ -165,7 +167,7 @@ def test_round_trip_of_a_tactile_zoo_policy(tmp_path: Path) -> None:
 def test_lerobot_loads_what_to_lerobot_writes(folders: dict[str, Path], tmp_path: Path) -> None:
     args = []
     for case in CASES:
-        written = ACTPolicy.from_lerobot(folders[case]).to_lerobot(tmp_path / case)
+        written = to_lerobot(from_lerobot(folders[case]), tmp_path / case)
         args += [
             str(written),
             str(FIXTURES / case / "io.safetensors"),
@@ -285,7 +287,7 @@ def test_unrepresentable_config_is_refused_by_name(
 ) -> None:
     folder = _edited(folders["post_norm"], tmp_path, _json_edit("config.json", change))
     with pytest.raises(CheckpointFormatError, match="config.json") as err:
-        ACTPolicy.from_lerobot(folder)
+        from_lerobot(folder)
     assert named in str(err.value)
 
 
@@ -335,7 +337,7 @@ def test_unrepresentable_processors_are_refused(
     folders: dict[str, Path], tmp_path: Path, edit: Callable[[Path], None], named: str
 ) -> None:
     with pytest.raises(CheckpointFormatError) as err:
-        ACTPolicy.from_lerobot(_edited(folders["post_norm"], tmp_path, edit))
+        from_lerobot(_edited(folders["post_norm"], tmp_path, edit))
     assert named in str(err.value)
 
 
@@ -344,7 +346,7 @@ def test_missing_file_lists_what_the_folder_has(folders: dict[str, Path], tmp_pa
         folders["post_norm"], tmp_path, lambda f: (f / "policy_preprocessor.json").unlink()
     )
     with pytest.raises(FileNotFoundError, match="policy_preprocessor.json") as err:
-        ACTPolicy.from_lerobot(folder)
+        from_lerobot(folder)
     assert "policy_postprocessor.json" in str(err.value)  # part of what the folder has
 
 
@@ -385,7 +387,7 @@ def test_hub_repository_is_read_file_by_file(
         return folders["pre_norm"] / name
 
     monkeypatch.setattr("tactile_zoo.act.lerobot.hub_download", fake_download)
-    policy = ACTPolicy.from_lerobot("someone/act_policy", revision="abc123")
+    policy = from_lerobot("someone/act_policy", revision="abc123")
     assert policy.obs_encoder.cameras == ("left", "right")
     assert {name for _, name, _ in asked} == {
         "config.json",
@@ -415,14 +417,14 @@ def test_to_lerobot_refuses_what_lerobot_cannot_hold(tmp_path: Path) -> None:
     )
     policy = ACTPolicy(tiny_config(), tactile, 3, 4)
     with pytest.raises(ValueError, match="tactile sensors"):
-        policy.to_lerobot(tmp_path / "a")
+        to_lerobot(policy, tmp_path / "a")
     with pytest.raises(ValueError, match="action_mode"):
-        _vision_policy(action_mode="delta").to_lerobot(tmp_path / "b")
+        to_lerobot(_vision_policy(action_mode="delta"), tmp_path / "b")
     with pytest.raises(ValueError, match="image size of cameras \\['top'\\]"):
-        _vision_policy().to_lerobot(tmp_path / "c")
+        to_lerobot(_vision_policy(), tmp_path / "c")
     fused = _vision_policy(input_shapes={"observation.images.top": (3, 32, 32)})
     with pytest.raises(RuntimeError, match="fused_for_inference"):
-        fused.fused_for_inference().to_lerobot(tmp_path / "d")
+        to_lerobot(fused.fused_for_inference(), tmp_path / "d")
     assert not any((tmp_path / name).exists() for name in "abcd")
 
 

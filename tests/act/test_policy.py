@@ -15,8 +15,10 @@ from torch.utils.data import default_collate
 
 import tactile_zoo as tz
 from tactile_zoo.act import ACTConfig, ACTPolicy
-from tactile_zoo.act.policy import MultiHeadAttention
+from tactile_zoo.act.layers import MultiHeadAttention
+from tactile_zoo.analysis import attention_mass
 from tactile_zoo.data import EpisodeDataset
+from tactile_zoo.training.act import act_param_groups
 
 from .test_ensemble import offline_ensemble
 from .tiny import ACTION_DIM, CHUNK, STATE_DIM, tiny_batch, tiny_config, tiny_policy
@@ -49,7 +51,7 @@ def test_output_shapes(batch: int, grid: tuple[int, int]) -> None:
     b = tiny_batch(policy, batch, hw=(32 * grid[0], 32 * grid[1]), tactile_hw=(32, 32))
     chunk = policy.predict_action_chunk(b)
     assert chunk.shape == (batch, CHUNK, ACTION_DIM) and torch.isfinite(chunk).all()
-    assert policy.select_action(b).shape == (batch, ACTION_DIM)
+    assert policy.select_action_from_batch(b).shape == (batch, ACTION_DIM)
     policy.train()
     try:
         loss, logs = policy(b)
@@ -180,7 +182,7 @@ def test_tiny_policy_overfits_a_tiny_batch() -> None:
     policy.obs_encoder.camera_encoder.requires_grad_(False)
     policy.set_normalization(_stats())
     b = tiny_batch(policy, 4, hw=(16, 16), generator=torch.Generator().manual_seed(1))
-    opt = torch.optim.AdamW(policy.param_groups(lr=1e-3, backbone_lr=1e-3, weight_decay=0.0))
+    opt = torch.optim.AdamW(act_param_groups(policy, lr=1e-3, backbone_lr=1e-3, weight_decay=0.0))
     first = None
     for _ in range(300):
         loss, logs = policy(b)
@@ -206,7 +208,7 @@ def test_frozen_tactile_encoder_gets_no_gradients_and_stays_in_eval_mode() -> No
     assert all(p.grad is None and not p.requires_grad for p in tactile.parameters())
     assert policy.obs_encoder.camera_encoder.backbone.conv1.weight.grad is not None
     assert policy.obs_encoder.fusion.proj.weight.grad is not None
-    groups = policy.param_groups(lr=1e-4, backbone_lr=1e-5, weight_decay=1e-4)
+    groups = act_param_groups(policy, lr=1e-4, backbone_lr=1e-5, weight_decay=1e-4)
     grouped = {id(p) for g in groups for p in g["params"]}
     assert not grouped & {id(p) for p in tactile.parameters()}
     policy.eval().train()
@@ -216,7 +218,7 @@ def test_frozen_tactile_encoder_gets_no_gradients_and_stays_in_eval_mode() -> No
 def test_param_groups_split_backbones_from_the_rest() -> None:
     policy = tiny_policy(frozen_tactile=False)
     groups = {
-        g["name"]: g for g in policy.param_groups(lr=1e-4, backbone_lr=1e-5, weight_decay=0.1)
+        g["name"]: g for g in act_param_groups(policy, lr=1e-4, backbone_lr=1e-5, weight_decay=0.1)
     }
     assert groups["policy"]["lr"] == 1e-4 and groups["backbone"]["lr"] == 1e-5
     backbone = {id(p) for p in groups["backbone"]["params"]}
@@ -226,15 +228,17 @@ def test_param_groups_split_backbones_from_the_rest() -> None:
     rest = {id(p) for p in groups["policy"]["params"]}
     assert id(obs.camera_proj.weight) in rest and id(policy.query_pos) in rest
     assert len(backbone) + len(rest) == len(list(policy.parameters()))
-    defaults = policy.param_groups()
+    defaults = act_param_groups(policy)
     assert [g["lr"] for g in defaults] == [1e-5, 1e-5] and defaults[0]["weight_decay"] == 1e-4
-    torch.optim.AdamW(policy.param_groups())  # accepted as is
+    torch.optim.AdamW(act_param_groups(policy))  # accepted as is
 
 
 def test_training_works_after_inference_calls() -> None:
     policy = tiny_policy().eval()
     b = tiny_batch(policy, 2)
-    policy.select_action(b)  # caches built under inference_mode must not leak into autograd
+    policy.select_action_from_batch(
+        b
+    )  # caches built under inference_mode must not leak into autograd
     policy.train()
     loss, _ = policy(b)
     loss.backward()
@@ -301,11 +305,11 @@ def test_select_action_ensembling_equals_offline_average_over_a_rollout() -> Non
     observations = [tiny_batch(policy, 2, generator=g) for _ in range(CHUNK + 5)]
     chunks = torch.stack([policy.predict_action_chunk(o) for o in observations])
     policy.reset()
-    actions = torch.stack([policy.select_action(o) for o in observations])
+    actions = torch.stack([policy.select_action_from_batch(o) for o in observations])
     torch.testing.assert_close(actions.double(), offline_ensemble(chunks, 0.1), atol=1e-5, rtol=0)
     # A reset starts a new episode: the first action is the first chunk's first action.
     policy.reset()
-    assert torch.equal(policy.select_action(observations[4]), chunks[4][:, 0])
+    assert torch.equal(policy.select_action_from_batch(observations[4]), chunks[4][:, 0])
     assert not policy.training  # select_action never switches modes
 
 
@@ -316,7 +320,7 @@ def test_action_queue_executes_n_action_steps_per_chunk() -> None:
     calls = []
     original = policy.predict_action_chunk
     policy.predict_action_chunk = lambda b: calls.append(b) or original(b)  # type: ignore[method-assign]
-    actions = [policy.select_action(o) for o in observations]
+    actions = [policy.select_action_from_batch(o) for o in observations]
 
     def index(obs: dict) -> int:
         return next(i for i, o in enumerate(observations) if o is obs)
@@ -327,7 +331,7 @@ def test_action_queue_executes_n_action_steps_per_chunk() -> None:
         assert torch.equal(actions[i], chunk0[:, i])
     assert torch.equal(actions[3], original(observations[3])[:, 0])
     policy.reset()
-    policy.select_action(observations[1])
+    policy.select_action_from_batch(observations[1])
     assert index(calls[-1]) == 1
 
 
@@ -358,7 +362,9 @@ def test_delta_actions_convert_back_to_the_recorded_absolute_targets(synthetic_d
     expected = default_collate([absolute[i] for i in indices])["action"]
     torch.testing.assert_close(policy.predict_action_chunk(batch), expected, rtol=0, atol=1e-5)
     policy.reset()
-    torch.testing.assert_close(policy.select_action(batch), expected[:, 0], rtol=0, atol=1e-5)
+    torch.testing.assert_close(
+        policy.select_action_from_batch(batch), expected[:, 0], rtol=0, atol=1e-5
+    )
 
 
 def test_action_mode_is_saved_with_the_policy(tmp_path: Path) -> None:
@@ -397,7 +403,7 @@ def test_bad_inputs_raise_clear_errors() -> None:
 
     missing = {k: v for k, v in good.items() if k != "observation.tactile.right"}
     with pytest.raises(KeyError, match=r"missing \['observation.tactile.right'\]"):
-        policy.select_action(missing)
+        policy.select_action_from_batch(missing)
     with pytest.raises(KeyError, match="'action_is_pad'"):
         policy({k: v for k, v in good.items() if k != "action_is_pad"})
 
@@ -405,26 +411,26 @@ def test_bad_inputs_raise_clear_errors() -> None:
     with pytest.raises(
         ValueError, match=r"observation.images.wrist: expected shape \(B, 3, 32, 32\)"
     ):
-        policy.select_action(resized)
+        policy.select_action_from_batch(resized)
 
     with pytest.raises(
         ValueError, match=r"observation.state: expected shape \(B, 4\), got \(2, 5\)"
     ):
-        policy.select_action(dict(good, **{"observation.state": torch.randn(2, 5)}))
+        policy.select_action_from_batch(dict(good, **{"observation.state": torch.randn(2, 5)}))
     with pytest.raises(ValueError, match=r"observation.state: expected batch size 2"):
-        policy.select_action(dict(good, **{"observation.state": torch.randn(3, 4)}))
+        policy.select_action_from_batch(dict(good, **{"observation.state": torch.randn(3, 4)}))
 
     nan_state = good["observation.state"].clone()
     nan_state[0, 1] = float("nan")
     with pytest.raises(ValueError, match=r"observation.state: expected finite values, got 1 NaN"):
-        policy.select_action(dict(good, **{"observation.state": nan_state}))
+        policy.select_action_from_batch(dict(good, **{"observation.state": nan_state}))
     nan_image = good["observation.tactile.left"].clone()
     nan_image[1, 0, 0, 0] = float("nan")
     with pytest.raises(ValueError, match="observation.tactile.left: expected finite values"):
-        policy.select_action(dict(good, **{"observation.tactile.left": nan_image}))
+        policy.select_action_from_batch(dict(good, **{"observation.tactile.left": nan_image}))
 
     with pytest.raises(TypeError, match="floating-point"):
-        policy.select_action(
+        policy.select_action_from_batch(
             dict(good, **{"observation.images.wrist": torch.zeros(2, 3, 32, 32, dtype=torch.uint8)})
         )
     with pytest.raises(ValueError, match=r"action: expected shape \(2, 8, 3\)"):
@@ -432,7 +438,7 @@ def test_bad_inputs_raise_clear_errors() -> None:
     with pytest.raises(ValueError, match=r"action_is_pad: expected shape \(2, 8\)"):
         policy(dict(good, action_is_pad=torch.zeros(2, 7, dtype=torch.bool)))
     with pytest.raises(TypeError, match="mapping"):
-        policy.select_action([good])  # type: ignore[arg-type]
+        policy.select_action_from_batch([good])  # type: ignore[arg-type]
 
 
 def test_constructor_checks() -> None:
@@ -451,7 +457,7 @@ def test_constructor_checks() -> None:
 def test_attention_mass_covers_every_input_group() -> None:
     policy = tiny_policy(cameras=("wrist", "side")).train()
     b = tiny_batch(policy, 2, hw=(64, 64))
-    mass = policy.attention_mass(b)
+    mass = attention_mass(policy, b)
     assert set(mass) == {
         "latent",
         "state",
@@ -505,9 +511,9 @@ def test_fused_copy_gives_the_same_actions_and_refuses_training(tmp_path: Path) 
     assert n_bn == 0  # 20 per ResNet-18 (stem, 16 in blocks, 3 downsample), two ResNets
     assert fused.obs_encoder.camera_encoder.backbone.conv1.bias is not None
     torch.testing.assert_close(fused.predict_action_chunk(b), expected, atol=1e-4, rtol=1e-4)
-    actions = [fused.select_action(b) for _ in range(3)]
+    actions = [fused.select_action_from_batch(b) for _ in range(3)]
     policy.reset()
-    torch.testing.assert_close(actions, [policy.select_action(b) for _ in range(3)])
+    torch.testing.assert_close(actions, [policy.select_action_from_batch(b) for _ in range(3)])
     # The original is untouched and still trains and saves.
     assert sum(type(m).__name__ == "FrozenBatchNorm2d" for m in policy.modules()) == 40
     with pytest.raises(RuntimeError, match="inference copy"):
@@ -522,3 +528,33 @@ def test_fused_copy_gives_the_same_actions_and_refuses_training(tmp_path: Path) 
     assert 0 < deviation < 0.1
     with pytest.raises(ValueError, match="dtype must be"):
         policy.fused_for_inference(dtype=torch.int8)
+
+
+def test_select_action_takes_raw_observations_only_and_names_the_batch_method() -> None:
+    policy = tiny_policy().eval()
+    with pytest.raises(TypeError, match="select_action_from_batch"):
+        policy.select_action(tiny_batch(policy, 1))
+
+
+def test_the_network_is_a_plain_module_and_the_policy_keeps_its_flat_keys() -> None:
+    from tactile_zoo.act.model import ACT
+
+    policy = tiny_policy()
+    network = ACT(policy.config, policy.obs_encoder, ACTION_DIM, STATE_DIM)
+    assert not isinstance(network, tz.hub.PretrainedMixin)
+    # The saved layout is the network's: same keys, no "model." prefix, nothing added.
+    assert set(policy.state_dict()) == set(network.state_dict())
+    loss, parts = network(tiny_batch(policy, 2))
+    assert loss.dim() == 0 and set(parts) == {"l1", "kl"}
+
+
+def test_an_unsaved_policy_describes_itself_as_an_act_policy() -> None:
+    # One record of how it was built: the same config before and after save_pretrained.
+    config = tz.registry.get_build_config(tiny_policy())
+    assert config["kind"] == "act_policy" and set(config["kwargs"]) == {
+        "config",
+        "action_dim",
+        "state_dim",
+        "obs_encoder",
+        "preprocessor",
+    }

@@ -94,7 +94,9 @@ def test_select_action_on_raw_observations_equals_the_model_ready_path(
     _start_episode(policy, ep)
     raw = torch.cat([policy.select_action(_raw(ep, t)) for t in range(12)])
     policy.reset()
-    ready = torch.cat([policy.select_action(default_collate([ds[(1, t)]])) for t in range(12)])
+    ready = torch.cat(
+        [policy.select_action_from_batch(default_collate([ds[(1, t)]])) for t in range(12)]
+    )
     assert raw.shape == (12, 8)
     torch.testing.assert_close(raw, ready, rtol=0, atol=1e-5)
 

@@ -4,7 +4,6 @@ joint limits of the record / run-policy configs (checked before anything connect
 from __future__ import annotations
 
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -76,9 +75,13 @@ class ScriptedPolicy:
     def __init__(self, actions: list[np.ndarray]) -> None:
         self.actions = actions
         self.calls = 0
-        self.preprocessor = SimpleNamespace(
-            config=SimpleNamespace(num_background_frames=1), add_blank=lambda obs: True
-        )
+        # The RolloutPolicy members besides select_action and reset (no cameras or sensors).
+        self.cameras: tuple[str, ...] = ()
+        self.tactile_sensors: tuple[str, ...] = ()
+        self.tactile_color_order = "BGR"
+        self.num_background_frames = 1
+        self.ready = True
+        self.add_blank = lambda obs: True
 
     def reset(self) -> None:
         self.calls = 0

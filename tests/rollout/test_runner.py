@@ -172,3 +172,47 @@ def test_a_policy_that_does_not_fit_the_station_is_refused(policy_spec: StationS
     )
     with pytest.raises(ValueError, match="trained on BGR tactile frames"):
         PolicyRunner(_policy(), FakeStation(rgb, clock=FakeClock()))
+
+
+class _Wrapped:
+    """An ACTPolicy behind the RolloutPolicy members only: no ``preprocessor`` to reach into."""
+
+    def __init__(self, policy: ACTPolicy) -> None:
+        self._policy = policy
+        self.cameras, self.tactile_sensors = policy.cameras, policy.tactile_sensors
+        self.tactile_color_order = policy.tactile_color_order
+        self.num_background_frames = policy.num_background_frames
+        self.action_dim, self.state_dim = policy.action_dim, policy.state_dim
+        self.blanks = 0
+
+    @property
+    def ready(self) -> bool:
+        return self._policy.ready
+
+    def add_blank(self, raw_obs: Any) -> bool:
+        self.blanks += 1
+        return self._policy.add_blank(raw_obs)
+
+    def reset(self) -> None:
+        self._policy.reset()
+
+    def select_action(self, raw_obs: Any) -> Any:
+        return self._policy.select_action(raw_obs)
+
+
+def test_the_runner_uses_only_the_rollout_policy_members(policy_spec: StationSpec) -> None:
+    wrapped = _Wrapped(_policy().eval())
+    log = PolicyRunner(wrapped, FakeStation(policy_spec, clock=FakeClock())).run(3)
+    assert log.num_steps == 3 and log.held_reason is None and wrapped.blanks == NUM_BG
+
+
+def test_a_policy_without_the_protocol_members_is_refused_naming_them(
+    policy_spec: StationSpec,
+) -> None:
+    class Partial:
+        def reset(self) -> None: ...
+
+        def select_action(self, raw_obs: Any) -> Any: ...
+
+    with pytest.raises(TypeError, match=r"without \['cameras', 'tactile_sensors'.*'add_blank'\]"):
+        PolicyRunner(Partial(), FakeStation(policy_spec, clock=FakeClock()))  # type: ignore[arg-type]

@@ -61,11 +61,14 @@ _RECORD = _COMMON + textwrap.dedent(
 
 _RUN = _COMMON + textwrap.dedent(
     """
-    from types import SimpleNamespace
 
     class Policy:
-        preprocessor = SimpleNamespace(config=SimpleNamespace(num_background_frames=1),
-                                       add_blank=lambda obs: True)
+        cameras = tactile_sensors = ()
+        tactile_color_order = "BGR"
+        num_background_frames = 1
+        ready = True
+        def add_blank(self, obs):
+            return True
         def reset(self):
             self.calls = 0
         def select_action(self, obs):

@@ -17,6 +17,7 @@ from tactile_zoo.encoders.batchnorm import (
     live_fold_probe,
 )
 from tactile_zoo.training import RunConfig, runtime, speed
+from tactile_zoo.training.act import act_param_groups
 from tactile_zoo.training.runtime import resolve_amp
 
 from ..act.tiny import tiny_batch, tiny_policy
@@ -148,7 +149,7 @@ def _loss_curve(amp: torch.dtype | None, steps: int = 50) -> list[float]:
     policy = tiny_policy().train()
     batch = tiny_batch(policy, 4, generator=torch.Generator().manual_seed(1))
     speed.to_channels_last(policy)
-    optimizer = speed.build_adamw(policy.param_groups(lr=1e-3, backbone_lr=1e-4))
+    optimizer = speed.build_adamw(act_param_groups(policy, lr=1e-3, backbone_lr=1e-4))
     losses = []
     torch.manual_seed(2)  # the same dropout masks and CVAE noise in both precisions
     for _ in range(steps):

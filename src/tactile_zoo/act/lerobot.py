@@ -58,6 +58,7 @@ from .lerobot_processors import (
     read_statistics,
     write_processors,
 )
+from .policy import ACTPolicy
 
 logger = logging.getLogger(__name__)
 
@@ -196,7 +197,7 @@ class PolicyDims(TypedDict):
 
 @dataclass
 class LeRobotACT:
-    """A LeRobot ACT checkpoint in tactile_zoo terms (what :meth:`ACTPolicy.from_lerobot` builds).
+    """A LeRobot ACT checkpoint in tactile_zoo terms (what :func:`from_lerobot` builds).
 
     Attributes:
         config: Our ACTConfig (``input_shapes`` = the camera shapes).
@@ -548,14 +549,38 @@ def write_lerobot_act(policy: _Exportable, directory: str | Path) -> Path:
     return out
 
 
+def from_lerobot(
+    path_or_repo_id: str | Path,
+    *,
+    revision: str | None = None,
+    cache_dir: str | Path | None = None,
+) -> ACTPolicy:
+    """A vision-only :class:`~tactile_zoo.act.ACTPolicy` from a LeRobot 0.4.4 ACT folder or hub
+    repository (weights and processor statistics; same raw observation -> same action chunk).
+    Mapping and refusals: the module docstring."""
+    checkpoint = read_lerobot_act(path_or_repo_id, revision=revision, cache_dir=cache_dir)
+    policy = ACTPolicy(checkpoint.config, checkpoint.build_obs_encoder(), **checkpoint.dims)
+    checkpoint.load_into(policy)
+    return policy
+
+
+def to_lerobot(policy: ACTPolicy, directory: str | Path) -> Path:
+    """Write the vision-only ``policy`` as a LeRobot 0.4.4 ACT folder (``config.json``,
+    ``model.safetensors``, processors with the statistics; see :func:`write_lerobot_act`)."""
+    policy._refuse_if_inference_only("to_lerobot")
+    return write_lerobot_act(policy, directory)
+
+
 __all__ = [
     "KEY_PREFIXES",
     "LEROBOT_VERSION",
     "LeRobotACT",
     "config_from_lerobot",
     "config_to_lerobot",
+    "from_lerobot",
     "read_lerobot_act",
     "state_dict_from_lerobot",
     "state_dict_to_lerobot",
+    "to_lerobot",
     "write_lerobot_act",
 ]

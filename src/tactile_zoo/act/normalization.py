@@ -1,4 +1,4 @@
-"""Validation of the per-dimension statistics an ACT policy normalises state and actions with."""
+"""The per-dimension statistics an ACT policy normalises state and actions with: checks and maps."""
 
 from __future__ import annotations
 
@@ -49,3 +49,13 @@ def checked_stats(
             raise ValueError(f"normalisation stats[{key!r}]['std'] has negative entries")
         out[key] = (mean, std.clamp_min(std_floor))
     return out
+
+
+def normalize(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """Dataset units -> normalised units, per dimension (the last axis)."""
+    return (x - mean) / std
+
+
+def unnormalize(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """Normalised units -> dataset units: the inverse of :func:`normalize`."""
+    return x * std + mean

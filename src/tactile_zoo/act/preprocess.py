@@ -17,8 +17,11 @@ mean of ``num_background_frames`` blank frames given at the start of every episo
 
     policy.reset()                                   # resets the streams too
     for obs in blank_observations:                   # before contact
-        policy.preprocessor.add_blank(obs)
+        policy.add_blank(obs)
     action = policy.select_action(raw_obs)           # raw in, absolute targets out
+
+The way out is :class:`ActionPostprocessor`: the network's normalised chunk back to dataset
+units, then delta -> absolute targets (``action_mode="delta"``).
 """
 
 from __future__ import annotations
@@ -29,13 +32,15 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from ..constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PREFIX
+from ..data.actions import to_absolute
+from ..data.camera import camera_to_tensor, uint8_frame
 from ..observation import ObservationEncoder
 from ..transforms import DEFAULT_NUM_BACKGROUND_FRAMES, TactileStream, for_encoder
 from ..validation import check_positive_int
 from .config import ACTConfig
+from .normalization import unnormalize
 
 _COLOR_ORDERS = ("RGB", "BGR")
 
@@ -65,29 +70,6 @@ class PreprocessorConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
-
-
-def is_raw_observation(obs: Mapping[str, Any], camera_key: str) -> bool:
-    """Whether ``obs`` is a raw observation: its camera ``camera_key`` is one uint8
-    ``(H, W, 3)`` frame (a numpy array or tensor), not a float ``(B, 3, H, W)`` batch."""
-    x = obs.get(camera_key) if isinstance(obs, Mapping) else None
-    if isinstance(x, np.ndarray):
-        return x.ndim == 3
-    return isinstance(x, torch.Tensor) and x.dtype == torch.uint8 and x.dim() == 3
-
-
-def _uint8_frame(x: object, key: str) -> torch.Tensor:
-    """A raw ``(H, W, 3)`` uint8 frame as a tensor (shared with numpy, no copy)."""
-    if isinstance(x, np.ndarray):
-        x = torch.from_numpy(np.ascontiguousarray(x))
-    if not isinstance(x, torch.Tensor):
-        raise TypeError(f"{key}: expected a uint8 (H, W, 3) frame, got {type(x).__name__}")
-    if x.dtype != torch.uint8 or x.dim() != 3 or x.shape[-1] != 3:
-        raise ValueError(
-            f"{key}: a raw observation holds one uint8 (H, W, 3) frame per input, got dtype "
-            f"{x.dtype} and shape {tuple(x.shape)}"
-        )
-    return x
 
 
 class ObservationPreprocessor:
@@ -142,20 +124,13 @@ class ObservationPreprocessor:
             key = TACTILE_PREFIX + s
             if key not in raw_obs:
                 raise KeyError(f"add_blank: the observation has no {key!r} (got {sorted(raw_obs)})")
-            stream.add_blank(_uint8_frame(raw_obs[key], key))
+            stream.add_blank(uint8_frame(raw_obs[key], key))
         return self.ready
 
     def _camera(self, x: object, key: str) -> torch.Tensor:
-        # The same operations as EpisodeDataset.__getitem__, so the values are bit-identical.
-        image = _uint8_frame(x, key).permute(2, 0, 1).float().div_(255.0)
+        # The conversion EpisodeDataset applies in training, resized to the recorded size.
         shapes = self._policy_config.input_shapes or {}
-        if key in shapes and tuple(image.shape[1:]) != tuple(shapes[key][1:]):
-            # Bilinear with antialiasing stays in [0, 1] (no overshoot) and matches
-            # downscaling a camera stream to the recorded size.
-            image = F.interpolate(
-                image[None], size=shapes[key][1:], mode="bilinear", antialias=True
-            )[0]
-        return image
+        return camera_to_tensor(x, key, shapes[key][1:] if key in shapes else None)
 
     def __call__(
         self, raw_obs: Mapping[str, Any], *, device: torch.device | str | None = None
@@ -180,10 +155,10 @@ class ObservationPreprocessor:
                 raise ValueError(
                     f"{key}: no background yet ({stream.num_blank} of "
                     f"{self.config.num_background_frames} blank frames): at each episode start "
-                    "call policy.reset(), then policy.preprocessor.add_blank(raw_obs) for "
+                    "call policy.reset(), then policy.add_blank(raw_obs) for "
                     f"{self.config.num_background_frames} observations without contact"
                 )
-            out[key] = stream(_uint8_frame(raw_obs[key], key))
+            out[key] = stream(uint8_frame(raw_obs[key], key))
         state = torch.as_tensor(np.asarray(raw_obs[STATE_KEY]), dtype=torch.float32)
         if state.dim() != 1:
             raise ValueError(
@@ -199,3 +174,23 @@ class ObservationPreprocessor:
         if device is not None:
             out = {k: v.to(device) for k, v in out.items()}
         return out
+
+
+class ActionPostprocessor:
+    """The network's normalised action chunk -> absolute targets in dataset units.
+
+    Args:
+        delta_dims: Leading action entries the network predicts relative to the state
+            (``action_mode="delta"``); 0 for absolute actions.
+    """
+
+    def __init__(self, delta_dims: int) -> None:
+        self.delta_dims = delta_dims
+
+    def __call__(
+        self, pred: torch.Tensor, state: torch.Tensor, mean: torch.Tensor, std: torch.Tensor
+    ) -> torch.Tensor:
+        """``pred`` ``(B, k, A)`` normalised, ``state`` ``(B, S)``, the action statistics
+        ``(A,)`` -> ``(B, k, A)`` absolute targets."""
+        chunk = unnormalize(pred.to(std.dtype), mean, std)
+        return to_absolute(chunk, state, self.delta_dims) if self.delta_dims else chunk

@@ -48,6 +48,7 @@ from ..constants import (
 )
 from ..validation import background_contact_message
 from .actions import check_action_mode, chunk_moments, resolve_delta_dims, to_delta
+from .camera import camera_to_tensor
 from .episode import Episode
 from .episode_reader import FRAME_DTYPE, episode_read_errors, open_episode, read_step_arrays
 from .hdf5 import EpisodeInfo, list_episodes, read_episode_info
@@ -401,8 +402,8 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
         # A corrupt chunk met mid-training names the file and the stream.
         with episode_read_errors(self.paths[ep], f"frame {t} of {H5_IMAGES_GROUP}"):
             for cam in self.cameras:
-                frame = np.ascontiguousarray(self._streams(ep, "images")[cam][t])
-                item[CAMERA_PREFIX + cam] = torch.from_numpy(frame).permute(2, 0, 1).float() / 255
+                key = CAMERA_PREFIX + cam
+                item[key] = camera_to_tensor(self._streams(ep, "images")[cam][t], key)
         if self.pipeline is not None:
             with torch.no_grad(), episode_read_errors(self.paths[ep], H5_TACTILE_GROUP):
                 streams = self._streams(ep, "tactile")

@@ -1,11 +1,12 @@
 """Running a trained policy on any :class:`Station` at its control rate, safely.
 
-:class:`PolicyRunner` uses exactly the training preprocessing: the policy's own
-:attr:`~tactile_zoo.act.ACTPolicy.preprocessor` (camera scaling and resizing as in training,
-tactile frames through the encoder's ``for_encoder(...).stream()`` pipeline). One rollout::
+:class:`PolicyRunner` uses exactly the training preprocessing: the policy's own saved
+processor (camera scaling and resizing as in training, tactile frames through the encoder's
+``for_encoder(...).stream()`` pipeline), reached only through the public members that
+:class:`RolloutPolicy` names. One rollout::
 
     station.reset(); policy.reset()
-    N x: obs = station.observe(); policy.preprocessor.add_blank(obs)   # each sensor's background
+    N x: obs = station.observe(); policy.add_blank(obs)   # each sensor's background
     per step (at spec.control_hz):
         obs = station.observe()
         target = policy.select_action(obs)      # raw in; absolute targets out, also in
@@ -29,6 +30,7 @@ the policy itself hold the station, then propagate.
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -48,16 +50,47 @@ logger = logging.getLogger(__name__)
 class RolloutPolicy(Protocol):
     """What :class:`PolicyRunner` needs of a policy (an :class:`~tactile_zoo.act.ACTPolicy`).
 
-    ``preprocessor`` has ``add_blank(raw_obs)``, ``ready`` and
-    ``config.num_background_frames``; ``select_action(raw_obs)`` returns one absolute target,
-    shape ``(action_dim,)`` or ``(1, action_dim)`` (a tensor or an array).
+    The streams it reads (``cameras``, ``tactile_sensors``, the ``tactile_color_order`` it was
+    trained on) are checked against the station, and so are its ``action_dim`` and
+    ``state_dim`` where it declares them (the guard checks every action's size anyway); ``add_blank(raw_obs)`` takes the
+    ``num_background_frames`` blank observations of each episode start until ``ready``;
+    ``select_action(raw_obs)`` returns one absolute target, shape ``(action_dim,)`` or
+    ``(1, action_dim)`` (a tensor or an array).
     """
 
-    preprocessor: Any
+    @property
+    def cameras(self) -> Sequence[str]: ...
+
+    @property
+    def tactile_sensors(self) -> Sequence[str]: ...
+
+    @property
+    def tactile_color_order(self) -> str: ...
+
+    @property
+    def num_background_frames(self) -> int: ...
+
+    @property
+    def ready(self) -> bool: ...
+
+    def add_blank(self, raw_obs: Observation) -> bool: ...
 
     def reset(self) -> None: ...
 
-    def select_action(self, batch: Any) -> Any: ...
+    def select_action(self, raw_obs: Observation) -> Any: ...
+
+
+#: The members of :class:`RolloutPolicy`, checked when a runner is made.
+POLICY_MEMBERS = (
+    "cameras",
+    "tactile_sensors",
+    "tactile_color_order",
+    "num_background_frames",
+    "ready",
+    "add_blank",
+    "reset",
+    "select_action",
+)
 
 
 @dataclass
@@ -165,7 +198,7 @@ class PolicyRunner:
             eval mode by :meth:`run` when it has ``eval``.
         station: The robot, simulator or fake.
         num_background_frames: Blank observations captured at the start of each rollout for
-            each sensor's background; default the preprocessor's setting (the training one).
+            each sensor's background; default the policy's setting (the training one).
         max_deadline_misses: Consecutive deadline misses that make the runner hold and stop.
         deadline_s: A step's latency budget; default ``1 / spec.control_hz``.
         clock: Time source; default the station's ``clock`` attribute if it has one (fakes and
@@ -186,21 +219,17 @@ class PolicyRunner:
         clock: Clock | None = None,
     ) -> None:
         spec = station_spec(station)
-        preprocessor = getattr(policy, "preprocessor", None)
-        if preprocessor is None or not callable(getattr(policy, "select_action", None)):
+        missing = [m for m in POLICY_MEMBERS if not hasattr(policy, m)]
+        if missing:
             raise TypeError(
-                "policy: expected an ACTPolicy (with preprocessor, reset and select_action), got "
-                f"{type(policy).__name__}"
+                f"policy: expected an ACTPolicy (a RolloutPolicy: {', '.join(POLICY_MEMBERS)}), "
+                f"got a {type(policy).__name__} without {missing}"
             )
         self.policy = policy
         self.station = station
         self.spec = spec
         self._check_compatible(policy, spec)
-        n = (
-            preprocessor.config.num_background_frames
-            if num_background_frames is None
-            else num_background_frames
-        )
+        n = policy.num_background_frames if num_background_frames is None else num_background_frames
         self.num_background_frames = check_positive_int(n, "PolicyRunner: num_background_frames")
         self.max_deadline_misses = check_positive_int(
             max_deadline_misses, "PolicyRunner: max_deadline_misses"
@@ -213,13 +242,12 @@ class PolicyRunner:
         self.guard = CommandGuard.from_spec(spec)
 
     @staticmethod
-    def _check_compatible(policy: Any, spec: StationSpec) -> None:
+    def _check_compatible(policy: RolloutPolicy, spec: StationSpec) -> None:
         """Refuse a policy that reads streams the station lacks or acts in another layout."""
-        pre = policy.preprocessor
         problems = []
         for what, names, have in (
-            ("cameras", getattr(pre, "cameras", ()), spec.cameras),
-            ("tactile sensors", getattr(pre, "tactile_sensors", ()), spec.tactile),
+            ("cameras", policy.cameras, spec.cameras),
+            ("tactile sensors", policy.tactile_sensors, spec.tactile),
         ):
             missing = [n for n in names if n not in have]
             if missing:
@@ -227,8 +255,8 @@ class PolicyRunner:
         for attr, dim in (("action_dim", spec.action_dim), ("state_dim", spec.state_dim)):
             if getattr(policy, attr, dim) != dim:
                 problems.append(f"its {attr} is {getattr(policy, attr)}, the station's is {dim}")
-        order = getattr(getattr(pre, "config", None), "tactile_color_order", None)
-        if getattr(pre, "tactile_sensors", ()) and order not in (None, spec.tactile_color_order):
+        order = policy.tactile_color_order
+        if policy.tactile_sensors and order != spec.tactile_color_order:
             problems.append(
                 f"it was trained on {order} tactile frames, the station delivers "
                 f"{spec.tactile_color_order}"
@@ -286,12 +314,12 @@ class PolicyRunner:
             for _ in range(self.num_background_frames):
                 rate.wait()
                 blank = self._observe()[0]
-                policy.preprocessor.add_blank(blank)
-            if not getattr(policy.preprocessor, "ready", True):
+                policy.add_blank(blank)
+            if not policy.ready:
                 raise ValueError(
                     f"PolicyRunner: {self.num_background_frames} blank frames did not give every "
-                    "sensor a background; use at least the preprocessor's num_background_frames "
-                    f"({policy.preprocessor.config.num_background_frames})"
+                    "sensor a background; use at least the policy's num_background_frames "
+                    f"({policy.num_background_frames})"
                 )
             for step in range(num_steps):
                 current = None

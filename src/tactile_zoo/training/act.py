@@ -22,10 +22,11 @@ import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
+from torch import nn
 from torch.utils.data import DataLoader
 
 from ..act import ACTConfig, ACTPolicy
@@ -190,6 +191,41 @@ def build_policy(
     return policy, train_ds, val_ds
 
 
+def act_param_groups(
+    policy: ACTPolicy,
+    lr: float | None = None,
+    backbone_lr: float | None = None,
+    weight_decay: float | None = None,
+) -> list[dict[str, Any]]:
+    """Parameter groups of ``policy`` for ``torch.optim.AdamW``.
+
+    The backbone group holds the camera CNN and the tactile encoder when it trains with the
+    policy; frozen tactile encoders have ``requires_grad=False`` and appear in no group.
+    Everything else (transformer, projections, fusion) is in the ``"policy"`` group. Defaults
+    come from ``policy.config`` (``lr``, ``backbone_lr``, ``weight_decay``); weight decay
+    applies to both groups, as in LeRobot.
+    """
+    config, obs = policy.config, policy.obs_encoder
+    lr = config.lr if lr is None else lr
+    backbone_lr = config.backbone_lr if backbone_lr is None else backbone_lr
+    weight_decay = config.weight_decay if weight_decay is None else weight_decay
+    backbone_ids = {id(p) for p in obs.camera_encoder.parameters()}
+    tactile = obs.tactile_encoder
+    if tactile is not None and not obs.tactile_frozen:
+        backbone_ids |= {id(p) for p in cast(nn.Module, tactile).parameters()}
+    backbone: list[nn.Parameter] = []
+    rest: list[nn.Parameter] = []
+    for p in policy.parameters():
+        if p.requires_grad:
+            (backbone if id(p) in backbone_ids else rest).append(p)
+    groups = (("policy", rest, lr), ("backbone", backbone, backbone_lr))
+    return [
+        {"name": name, "params": params, "lr": group_lr, "weight_decay": weight_decay}
+        for name, params, group_lr in groups
+        if params
+    ]
+
+
 class ACTTask(TrainingTask):
     """Task ``act`` (see the module docstring)."""
 
@@ -240,7 +276,7 @@ class ACTTask(TrainingTask):
         return EpochSampler(len(self.train_ds), self.batch_size, seed=self.seed)
 
     def param_groups(self) -> list[dict[str, Any]]:
-        return self.policy.param_groups()
+        return act_param_groups(self.policy)
 
     def forward(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         loss, parts = self.policy(batch)
