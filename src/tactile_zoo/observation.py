@@ -25,6 +25,7 @@ import contextlib
 import difflib
 import logging
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
@@ -45,6 +46,7 @@ from .hub import (
     load_state_dict_strict,
     read_state_dict,
     resolve_weight_source,
+    to_jsonable,
 )
 from .pos_embed import sine_1d, sine_2d
 from .protocols import Fusion, TactileEncoder
@@ -53,9 +55,8 @@ from .registry import (
     create_encoder,
     create_fusion,
     register_factory,
-    set_build_config,
 )
-from .validation import check_flags, check_images
+from .validation import check_flags, check_images, check_positive_int
 
 if TYPE_CHECKING:
     from .encoders.resnet import ResNetEncoder
@@ -231,11 +232,25 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
             self.register_buffer(name, torch.tensor(values).view(1, 3, 1, 1), persistent=False)
         self._layout_cache: dict[tuple[Any, ...], tuple[torch.Tensor, dict[str, slice]]] = {}
         self.token_groups: dict[str, slice] = {}
+        #: The :class:`ObservationConfig` :func:`build` made this module from (resolved), which
+        #: its ``config.json`` stores; ``None`` for a module put together by hand (saved by its
+        #: constructor arguments instead).
+        self.observation_config: ObservationConfig | None = None
         if tactile_encoder is not None and self.tactile_frozen:
             # The protocol names only the tactile members; check_encoder made it an nn.Module.
             module = cast(nn.Module, tactile_encoder)
             module.requires_grad_(False)
             module.eval()
+
+    def pretrained_config(self) -> dict[str, Any]:
+        """``config.json``'s record: kind ``observation_encoder`` with the
+        :attr:`observation_config` as its arguments, or the constructor arguments of a module
+        put together by hand."""
+        config = self.observation_config
+        if config is None:
+            return super().pretrained_config()
+        name = config.encoder or "vision_only"
+        return {"kind": "observation_encoder", "name": name, "kwargs": to_jsonable(config)}
 
     @property
     def tactile_frozen(self) -> bool:
@@ -442,8 +457,52 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
         return layout
 
 
+@dataclass
+class ObservationConfig:
+    """What an :class:`ObservationEncoder` is built from: the one description of it.
+
+    :func:`build` takes it, the module's ``config.json`` stores it as is (resolved: the width a
+    fusion checkpoint was saved with, the tactile encoder's own arguments) and the training
+    task configs nest it (``observation:``). How the weights are loaded (``vision_pretrained``,
+    ``tactile_pretrained``, ``tactile_checkpoint``, ``cache_dir``) is not part of it: a saved
+    module holds every weight.
+
+    Attributes:
+        encoder: Tactile encoder name (see :func:`tactile_zoo.list_encoders`), or ``None`` for
+            the vision-only baseline.
+        fusion: Fusion name (see :func:`tactile_zoo.list_fusions`); ignored without an encoder.
+        cameras: Camera names, read from ``observation.images.<name>``.
+        tactile_sensors: Tactile sensor names, read from ``observation.tactile.<name>``.
+        dim: Output token width (ACT's ``dim_model``); ``None``: the width a fusion
+            ``checkpoint`` folder was saved with, else 512.
+        vision_backbone: timm CNN of the cameras (LeRobot's ``vision_backbone``; the study's
+            ``resnet18``).
+        encoder_kwargs: Architecture overrides for the tactile encoder.
+        fusion_kwargs: Extra arguments for the fusion (``dim``, ``tactile_dim`` and
+            ``num_tactile_sensors`` are filled in).
+    """
+
+    encoder: str | None = None
+    fusion: str | None = "concat"
+    cameras: list[str] = field(default_factory=lambda: ["wrist", "side"])
+    tactile_sensors: list[str] = field(default_factory=lambda: ["left", "right"])
+    dim: int | None = None
+    vision_backbone: str = DEFAULT_VISION_BACKBONE
+    encoder_kwargs: dict[str, Any] = field(default_factory=dict)
+    fusion_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.cameras, self.tactile_sensors = list(self.cameras), list(self.tactile_sensors)
+        self.encoder_kwargs, self.fusion_kwargs = (
+            dict(self.encoder_kwargs or {}),
+            dict(self.fusion_kwargs or {}),
+        )
+        if self.dim is not None:
+            check_positive_int(self.dim, "ObservationConfig.dim")
+
+
 def build(
-    encoder: str | None,
+    encoder: str | ObservationConfig | None,
     fusion: str = "concat",
     *,
     cameras: Sequence[str] = ("wrist", "side"),
@@ -460,22 +519,14 @@ def build(
     """Build the visuo-tactile observation encoder of the study.
 
     Args:
-        encoder: Tactile encoder name (see :func:`tactile_zoo.list_encoders`), or ``None`` for
-            the vision-only baseline.
-        fusion: Fusion name (see :func:`tactile_zoo.list_fusions`); ignored without an encoder.
-        cameras: Camera names, read from ``observation.images.<name>``.
-        tactile_sensors: Tactile sensor names, read from ``observation.tactile.<name>``.
-        dim: Output token width (ACT's ``dim_model``); ``None``: the width a fusion
-            ``checkpoint`` folder was saved with, else 512.
-        vision_backbone: timm CNN of the cameras (LeRobot's ``vision_backbone``; the study's
-            ``resnet18``); saved with the module.
+        encoder: An :class:`ObservationConfig` (then its fields, and the architecture
+            arguments below must stay at their defaults), or the tactile encoder name (``None``
+            for the vision-only baseline) with ``fusion`` ... ``fusion_kwargs`` the other
+            :class:`ObservationConfig` fields.
         vision_pretrained: Initialise the camera CNN from ImageNet (hub or cache), as the study
             and the training tasks do; ``False`` keeps it random (offline tests).
         tactile_pretrained: Load the tactile encoder's released weights.
         tactile_checkpoint: Or load the tactile encoder from this local checkpoint.
-        encoder_kwargs: Architecture overrides for the tactile encoder.
-        fusion_kwargs: Extra arguments for the fusion (``dim``, ``tactile_dim`` and
-            ``num_tactile_sensors`` are filled in).
         cache_dir: Hugging Face cache folder for the pretrained weights.
 
     Returns:
@@ -483,115 +534,123 @@ def build(
         A warning is logged when its tactile encoder is frozen in the policy but holds random
         weights (see :func:`random_frozen_message`).
     """
+    if isinstance(encoder, ObservationConfig):
+        given = ObservationConfig(
+            None,
+            fusion,
+            list(cameras),
+            list(tactile_sensors),
+            dim,
+            vision_backbone,
+            dict(encoder_kwargs or {}),
+            dict(fusion_kwargs or {}),
+        )
+        if given != ObservationConfig(None):
+            raise TypeError(
+                "build(ObservationConfig(...)): pass the architecture in the config, not also "
+                "as arguments"
+            )
+        config = encoder
+    else:
+        config = ObservationConfig(
+            encoder,
+            fusion,
+            list(cameras),
+            list(tactile_sensors),
+            dim,
+            vision_backbone,
+            dict(encoder_kwargs or {}),
+            dict(fusion_kwargs or {}),
+        )
     module = _build(
-        encoder,
-        fusion,
-        cameras=cameras,
-        tactile_sensors=tactile_sensors,
-        dim=dim,
-        vision_backbone=vision_backbone,
+        config,
         vision_pretrained=vision_pretrained,
         tactile_pretrained=tactile_pretrained,
         tactile_checkpoint=tactile_checkpoint,
-        encoder_kwargs=encoder_kwargs,
-        fusion_kwargs=fusion_kwargs,
         cache_dir=cache_dir,
     )
     if module.tactile_weights_missing:
-        logger.warning("tactile_zoo.build: %s", random_frozen_message(encoder))
+        logger.warning("tactile_zoo.build: %s", random_frozen_message(config.encoder))
     return module
 
 
 def _build(
-    encoder: str | None,
-    fusion: str,
+    config: ObservationConfig,
     *,
-    cameras: Sequence[str],
-    tactile_sensors: Sequence[str],
-    dim: int | None,
-    vision_backbone: str,
     vision_pretrained: bool,
     tactile_pretrained: bool,
     tactile_checkpoint: str | None,
-    encoder_kwargs: Mapping[str, Any] | None,
-    fusion_kwargs: Mapping[str, Any] | None,
     cache_dir: str | None,
 ) -> ObservationEncoder:
-    encoder_kwargs = dict(encoder_kwargs or {})
-    fusion_kwargs = dict(fusion_kwargs or {})
+    """The module of ``config``; it records ``config`` resolved (what built its parts, a
+    checkpoint folder's config included, never checkpoint paths: every weight is in the
+    module's own safetensors) as its saved config."""
+    encoder_kwargs, fusion_kwargs, dim = config.encoder_kwargs, config.fusion_kwargs, config.dim
     tactile_encoder: TactileEncoder | None = None
     fusion_module: Fusion | None = None
-    sensors: tuple[str, ...] = ()
-    if encoder is not None:
+    sensors: list[str] = []
+    if config.encoder is not None:
         tactile_encoder = create_encoder(
-            encoder,
+            config.encoder,
             pretrained=tactile_pretrained,
             checkpoint=tactile_checkpoint,
             cache_dir=cache_dir,
             **encoder_kwargs,
         )
-        sensors = tuple(tactile_sensors)
+        sensors = list(config.tactile_sensors)
         dims: dict[str, Any] = dict(
             tactile_dim=tactile_encoder.embed_dim, num_tactile_sensors=len(sensors)
         )
         if dim is not None or "checkpoint" not in fusion_kwargs:  # else the folder's dim
             dims["dim"] = 512 if dim is None else dim
-        fusion_module = create_fusion(fusion, **{**dims, **fusion_kwargs})
+        fusion_module = create_fusion(config.fusion or "concat", **{**dims, **fusion_kwargs})
         dim = fusion_module.dim
-        # Record what built the parts (a checkpoint folder's config included), never the
-        # checkpoint paths: the saved weights are in this module's own safetensors.
         encoder_kwargs = build_kwargs(tactile_encoder) or encoder_kwargs
         fusion_kwargs = {
             k: v
             for k, v in (build_kwargs(fusion_module) or fusion_kwargs).items()
             if k not in ("checkpoint", "dim", "tactile_dim", "num_tactile_sensors")
         }
-    dim = 512 if dim is None else dim
-    module = ObservationEncoder(
-        cameras=cameras,
+    resolved = ObservationConfig(
+        encoder=config.encoder,
+        fusion=config.fusion if config.encoder is not None else None,
+        cameras=list(config.cameras),
         tactile_sensors=sensors,
-        dim=dim,
+        dim=512 if dim is None else dim,
+        vision_backbone=config.vision_backbone,
+        encoder_kwargs=encoder_kwargs,
+        fusion_kwargs=fusion_kwargs,
+    )
+    assert resolved.dim is not None
+    module = ObservationEncoder(
+        cameras=resolved.cameras,
+        tactile_sensors=tuple(sensors),
+        dim=resolved.dim,
         tactile_encoder=tactile_encoder,
         fusion=fusion_module,
-        vision_backbone=vision_backbone,
+        vision_backbone=resolved.vision_backbone,
     )
     if vision_pretrained:
         module.camera_encoder = create_camera_encoder(
-            vision_backbone, pretrained=True, cache_dir=cache_dir
+            resolved.vision_backbone, pretrained=True, cache_dir=cache_dir
         )
-    set_build_config(
-        module,
-        "observation_encoder",
-        encoder or "vision_only",
-        {
-            "encoder": encoder,
-            "fusion": fusion if encoder is not None else None,
-            "cameras": list(cameras),
-            "tactile_sensors": list(sensors),
-            "dim": dim,
-            "vision_backbone": vision_backbone,
-            "encoder_kwargs": encoder_kwargs,
-            "fusion_kwargs": fusion_kwargs,
-        },
-    )
+    module.observation_config = resolved
     return module
 
 
 def _from_config(name: str, kwargs: dict[str, Any]) -> ObservationEncoder:
     """Rebuild a saved module for its weights to be loaded: nothing is downloaded (every weight
     is in the folder's safetensors) and the random-frozen warning is not due yet."""
-    kwargs = dict(kwargs)
-    encoder = kwargs.pop("encoder")
-    fusion = kwargs.pop("fusion") or "concat"
-    kwargs.setdefault("vision_backbone", DEFAULT_VISION_BACKBONE)  # folders saved before it
+    del name  # the encoder's name, or "vision_only": kwargs say it too
+    config = ObservationConfig(**kwargs)  # folders saved before vision_backbone get its default
+    if config.fusion is None:
+        config.fusion = "concat"
     return _build(
-        encoder,
-        fusion,
+        config,
         vision_pretrained=False,
         tactile_pretrained=False,
         tactile_checkpoint=None,
         cache_dir=None,
-        **kwargs,
     )
 
 
