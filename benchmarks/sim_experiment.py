@@ -65,6 +65,8 @@ def record_demos(args: argparse.Namespace, out: Path) -> dict[str, Any]:
 
 
 def train(args: argparse.Namespace, name: str, demos: Path, work: Path) -> dict[str, Any]:
+    from tactile_zoo.act import ACTConfig
+    from tactile_zoo.observation import ObservationConfig
     from tactile_zoo.training import RunConfig, fit
     from tactile_zoo.training.act import ACTTask, ACTTaskConfig
 
@@ -72,11 +74,13 @@ def train(args: argparse.Namespace, name: str, demos: Path, work: Path) -> dict[
     task = ACTTask(
         ACTTaskConfig(
             dataset=str(demos),
-            encoder=encoder,
-            fusion=fusion,
-            encoder_kwargs={"img_size": list(args.tactile_hw)} if encoder else {},
+            observation=ObservationConfig(
+                encoder=encoder,
+                fusion=fusion,
+                encoder_kwargs={"img_size": list(args.tactile_hw)} if encoder else {},
+            ),
             vision_pretrained=False,
-            policy=dict(POLICY),
+            policy=ACTConfig(**POLICY),
             val_episodes=2,
             val_samples=64,
             num_background_frames=args.background,

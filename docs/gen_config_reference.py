@@ -34,7 +34,8 @@ CONFIG_CLASSES: tuple[str, ...] = (
     "tactile_zoo.training.unit:UniTObjectiveConfig",
     "tactile_zoo.training.dino:DINOObjectiveConfig",
     "tactile_zoo.training.views:ViewAugmentConfig",
-    # ---- policy ----
+    # ---- observation encoder and policy ----
+    "tactile_zoo.observation:ObservationConfig",
     "tactile_zoo.act.config:ACTConfig",
     # ---- tactile encoders ----
     "tactile_zoo.encoders.resnet:ResNetConfig",
@@ -165,7 +166,10 @@ def _default_text(f: dataclasses.Field) -> str | None:
     if f.default is not dataclasses.MISSING:
         return repr(f.default)
     if f.default_factory is not dataclasses.MISSING:
-        return repr(f.default_factory())
+        value = f.default_factory()
+        if dataclasses.is_dataclass(value):  # a nested config: its own table has the defaults
+            return f"{type(value).__name__}()"
+        return repr(value)
     return None
 
 

@@ -97,13 +97,13 @@ def test_resolve_config_paths() -> None:
         "data": ["d1", "/abs/d2"],
         "resume": True,
         "tactile_checkpoint": None,
-        "fusion_kwargs": {"checkpoint": "f"},
+        "observation": {"fusion_kwargs": {"checkpoint": "f"}},
         "steps": 3,
     }
     out = resolve_config_paths(values, "cfg/run.yaml")
     assert out["output_dir"] == str(Path("cfg/runs/a")) and out["data"] == ["cfg/d1", "/abs/d2"]
     assert out["resume"] is True and out["tactile_checkpoint"] is None and out["steps"] == 3
-    assert out["fusion_kwargs"] == {"checkpoint": "cfg/f"}
+    assert out["observation"] == {"fusion_kwargs": {"checkpoint": "cfg/f"}}
     assert resolve_config_paths({"resume": "ckpt"}, "cfg/run.yaml")["resume"] == "cfg/ckpt"
     # A config in the working directory reads exactly as before.
     assert resolve_config_paths(values, "run.yaml")["output_dir"] == "runs/a"
@@ -174,10 +174,16 @@ BAD_CONFIGS: list[tuple[str, dict[str, object] | str, str]] = [
     ("train", {"policy.chunk_size": 0}, "policy.chunk_size must be a positive int, got 0"),
     (
         "train",
-        {"encoder": "sparsh", "encoder_kwargs": {"embed_dimm": 3}},
-        "did you mean 'encoder_kwargs.embed_dim'?",
+        {"observation.encoder": "sparsh", "observation.encoder_kwargs": {"embed_dimm": 3}},
+        "did you mean 'observation.encoder_kwargs.embed_dim'?",
     ),
-    ("train", {"encoder": "resnet18", "fusion": "concatt"}, "fusion: unknown fusion 'concatt'"),
+    (
+        "train",
+        {"observation.encoder": "resnet18", "observation.fusion": "concatt"},
+        "observation.fusion: unknown fusion 'concatt'",
+    ),
+    ("train", {"observation.encodr": "sparsh"}, "did you mean 'observation.encoder'?"),
+    ("train", {"observation.dim": 64}, "observation.dim (64) must equal policy.dim_model"),
     ("train", {"channels_last": "no"}, "channels_last: expected bool, got 'no'"),
     ("train", {"steps": 0}, "RunConfig.steps must be a positive int"),
     ("train", {"amp": "bf15"}, "amp: expected one of"),

@@ -322,3 +322,27 @@ def test_unknown_vision_backbone_names_close_matches() -> None:
     )
     with pytest.raises(ValueError, match=r"must be a CNN"):
         vit({"observation.images.wrist": torch.rand(1, 3, 224, 224)})
+
+
+def test_build_takes_an_observation_config_and_saves_it_as_is(tmp_path: Path) -> None:
+    from tactile_zoo.observation import ObservationConfig
+
+    config = ObservationConfig(encoder="resnet18", fusion="film", cameras=["wrist"], dim=32)
+    config.tactile_sensors = ["left"]
+    module = tz.build(config, vision_pretrained=False)
+    same = tz.build(
+        "resnet18",
+        "film",
+        cameras=["wrist"],
+        tactile_sensors=["left"],
+        dim=32,
+        vision_pretrained=False,
+    )
+    assert module.observation_config == same.observation_config == config
+    module.save_pretrained(tmp_path / "obs")
+    saved = json.loads((tmp_path / "obs" / "config.json").read_text())
+    assert ObservationConfig(**saved["kwargs"]) == config
+    with pytest.raises(TypeError, match="not also as arguments"):
+        tz.build(config, "gca", vision_pretrained=False)
+    with pytest.raises(ValueError, match="name the cameras"):
+        tz.build(ObservationConfig(), vision_pretrained=False)

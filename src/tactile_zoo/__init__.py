@@ -31,14 +31,18 @@ from .registry import (
 )
 
 if TYPE_CHECKING:
-    from .observation import ObservationEncoder, build
+    from .observation import ObservationConfig, ObservationEncoder, build
 
 __version__ = "0.1.0"
 
 logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 # Public names defined outside the core, by the module that defines them.
-_LAZY_ATTRS = {"ObservationEncoder": "observation", "build": "observation"}
+_LAZY_ATTRS = {
+    "ObservationConfig": "observation",
+    "ObservationEncoder": "observation",
+    "build": "observation",
+}
 
 
 def __getattr__(name: str) -> Any:
@@ -63,6 +67,7 @@ __all__ = [
     "CheckpointMismatchError",
     "Fusion",
     "InputSpec",
+    "ObservationConfig",
     "ObservationEncoder",
     "TactileEncoder",
     "WeightSource",

@@ -133,7 +133,7 @@ PATH_FIELDS = (
     "init",
     "cache_dir",
     "resume",
-    "fusion_kwargs.checkpoint",
+    "observation.fusion_kwargs.checkpoint",
 )
 
 

@@ -268,8 +268,9 @@ def act_demo(
     """
     import tempfile
 
-    from .act import ACTPolicy
+    from .act import ACTConfig, ACTPolicy
     from .data.synthetic import grasp_script, make_synthetic_episodes
+    from .observation import ObservationConfig
     from .training import RunConfig, fit
     from .training.act import ACTTask, ACTTaskConfig
 
@@ -282,19 +283,19 @@ def act_demo(
         "cameras": CAMERAS,
         "tactile_sensors": SENSORS,
     }
-    policy_config = {
-        "chunk_size": 20,
-        "dim_model": 64,
-        "n_heads": 4,
-        "dim_feedforward": 128,
-        "n_encoder_layers": 2,
-        "n_vae_encoder_layers": 1,
-        "latent_dim": 8,
-        "temporal_ensemble_coeff": 0.01,
+    policy_config = ACTConfig(
+        chunk_size=20,
+        dim_model=64,
+        n_heads=4,
+        dim_feedforward=128,
+        n_encoder_layers=2,
+        n_vae_encoder_layers=1,
+        latent_dim=8,
+        temporal_ensemble_coeff=0.01,
         # A minute of training needs a larger step than the study's 1e-5.
-        "lr": 1e-3,
-        "backbone_lr": 3e-4,
-    }
+        lr=1e-3,
+        backbone_lr=3e-4,
+    )
     with tempfile.TemporaryDirectory(prefix="tactile_zoo_act_demo_") as tmp:
         root = Path(tmp)
         progress = _Progress(3, "demo ACT")
@@ -303,9 +304,9 @@ def act_demo(
         task = ACTTask(
             ACTTaskConfig(
                 dataset=str(root / "episodes"),
-                encoder="resnet18",
-                fusion="concat",
-                encoder_kwargs={"img_size": [64, 48]},
+                observation=ObservationConfig(
+                    encoder="resnet18", fusion="concat", encoder_kwargs={"img_size": [64, 48]}
+                ),
                 vision_pretrained=False,
                 policy=policy_config,
                 val_episodes=1,

@@ -471,8 +471,10 @@ class ObservationConfig:
         encoder: Tactile encoder name (see :func:`tactile_zoo.list_encoders`), or ``None`` for
             the vision-only baseline.
         fusion: Fusion name (see :func:`tactile_zoo.list_fusions`); ignored without an encoder.
-        cameras: Camera names, read from ``observation.images.<name>``.
-        tactile_sensors: Tactile sensor names, read from ``observation.tactile.<name>``.
+        cameras: Camera names, read from ``observation.images.<name>`` (``None``: not chosen
+            yet; a training task fills in the episodes' cameras, :func:`build` refuses it).
+        tactile_sensors: Tactile sensor names, read from ``observation.tactile.<name>``
+            (``None`` as for ``cameras``).
         dim: Output token width (ACT's ``dim_model``); ``None``: the width a fusion
             ``checkpoint`` folder was saved with, else 512.
         vision_backbone: timm CNN of the cameras (LeRobot's ``vision_backbone``; the study's
@@ -484,21 +486,28 @@ class ObservationConfig:
 
     encoder: str | None = None
     fusion: str | None = "concat"
-    cameras: list[str] = field(default_factory=lambda: ["wrist", "side"])
-    tactile_sensors: list[str] = field(default_factory=lambda: ["left", "right"])
+    cameras: list[str] | None = None
+    tactile_sensors: list[str] | None = None
     dim: int | None = None
     vision_backbone: str = DEFAULT_VISION_BACKBONE
     encoder_kwargs: dict[str, Any] = field(default_factory=dict)
     fusion_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.cameras, self.tactile_sensors = list(self.cameras), list(self.tactile_sensors)
+        if self.cameras is not None:
+            self.cameras = list(self.cameras)
+        if self.tactile_sensors is not None:
+            self.tactile_sensors = list(self.tactile_sensors)
         self.encoder_kwargs, self.fusion_kwargs = (
             dict(self.encoder_kwargs or {}),
             dict(self.fusion_kwargs or {}),
         )
         if self.dim is not None:
             check_positive_int(self.dim, "ObservationConfig.dim")
+
+
+#: What build()'s architecture arguments give when left at their defaults.
+_DEFAULT_ARGUMENTS = ObservationConfig(cameras=["wrist", "side"], tactile_sensors=["left", "right"])
 
 
 def build(
@@ -534,34 +543,25 @@ def build(
         A warning is logged when its tactile encoder is frozen in the policy but holds random
         weights (see :func:`random_frozen_message`).
     """
+    arguments = ObservationConfig(
+        None if isinstance(encoder, ObservationConfig) else encoder,
+        fusion,
+        list(cameras),
+        list(tactile_sensors),
+        dim,
+        vision_backbone,
+        dict(encoder_kwargs or {}),
+        dict(fusion_kwargs or {}),
+    )
     if isinstance(encoder, ObservationConfig):
-        given = ObservationConfig(
-            None,
-            fusion,
-            list(cameras),
-            list(tactile_sensors),
-            dim,
-            vision_backbone,
-            dict(encoder_kwargs or {}),
-            dict(fusion_kwargs or {}),
-        )
-        if given != ObservationConfig(None):
+        if arguments != _DEFAULT_ARGUMENTS:
             raise TypeError(
                 "build(ObservationConfig(...)): pass the architecture in the config, not also "
                 "as arguments"
             )
         config = encoder
     else:
-        config = ObservationConfig(
-            encoder,
-            fusion,
-            list(cameras),
-            list(tactile_sensors),
-            dim,
-            vision_backbone,
-            dict(encoder_kwargs or {}),
-            dict(fusion_kwargs or {}),
-        )
+        config = arguments
     module = _build(
         config,
         vision_pretrained=vision_pretrained,
@@ -585,6 +585,11 @@ def _build(
     """The module of ``config``; it records ``config`` resolved (what built its parts, a
     checkpoint folder's config included, never checkpoint paths: every weight is in the
     module's own safetensors) as its saved config."""
+    if config.cameras is None or (config.encoder is not None and config.tactile_sensors is None):
+        raise ValueError(
+            f"ObservationConfig: name the cameras and tactile sensors to build, got cameras="
+            f"{config.cameras}, tactile_sensors={config.tactile_sensors}"
+        )
     encoder_kwargs, fusion_kwargs, dim = config.encoder_kwargs, config.fusion_kwargs, config.dim
     tactile_encoder: TactileEncoder | None = None
     fusion_module: Fusion | None = None
@@ -597,7 +602,7 @@ def _build(
             cache_dir=cache_dir,
             **encoder_kwargs,
         )
-        sensors = list(config.tactile_sensors)
+        sensors = list(config.tactile_sensors or ())
         dims: dict[str, Any] = dict(
             tactile_dim=tactile_encoder.embed_dim, num_tactile_sensors=len(sensors)
         )
@@ -621,7 +626,7 @@ def _build(
         encoder_kwargs=encoder_kwargs,
         fusion_kwargs=fusion_kwargs,
     )
-    assert resolved.dim is not None
+    assert resolved.dim is not None and resolved.cameras is not None
     module = ObservationEncoder(
         cameras=resolved.cameras,
         tactile_sensors=tuple(sensors),

@@ -12,10 +12,11 @@ import torch
 import yaml
 from safetensors.torch import load_file
 
-from tactile_zoo.act import ACTPolicy
+from tactile_zoo.act import ACTConfig, ACTPolicy
 from tactile_zoo.cli import main
 from tactile_zoo.data import EpisodeDataset, make_synthetic_episodes
 from tactile_zoo.data.samplers import EpochSampler, ShardedBatchSampler
+from tactile_zoo.observation import ObservationConfig
 from tactile_zoo.training import FitResult, fit, latest_checkpoint
 from tactile_zoo.training.act import ACTTask, ACTTaskConfig
 from tactile_zoo.training.config import split_config
@@ -111,12 +112,17 @@ def test_config_files_and_unknown_fields(tmp_path: Path) -> None:
         flat = read_mapping_file(tmp_path / name)
         flat.pop("task")
         run, cfg = split_config(flat, ACTTaskConfig)
-        assert run.steps == 7 and cfg.act_config().chunk_size == 5
-        assert cfg.act_config().lr == 1e-5 and cfg.act_config().backbone_lr == 1e-5
-        assert cfg.act_config().weight_decay == 1e-4 and cfg.act_config().grad_clip_norm == 10.0
-    over = apply_overrides(values, ["steps=9", "policy.chunk_size=3", "encoder=sparsh"])
+        assert run.steps == 7 and cfg.policy.chunk_size == 5
+        assert cfg.policy.lr == 1e-5 and cfg.policy.backbone_lr == 1e-5
+        assert cfg.policy.weight_decay == 1e-4 and cfg.policy.grad_clip_norm == 10.0
+    over = apply_overrides(values, ["steps=9", "policy.chunk_size=3", "observation.encoder=sparsh"])
     assert over["steps"] == 9 and over["policy"] == {"chunk_size": 3}
-    assert over["encoder"] == "sparsh" and values["steps"] == 7
+    assert over["observation"] == {"encoder": "sparsh"} and values["steps"] == 7
+    # The nested parts are typed: the config holds an ACTConfig and an ObservationConfig.
+    _, typed = split_config({k: v for k, v in over.items() if k != "task"}, ACTTaskConfig)
+    assert isinstance(typed.policy, ACTConfig) and typed.policy.chunk_size == 3
+    assert isinstance(typed.observation, ObservationConfig)
+    assert typed.observation.encoder == "sparsh" and typed.observation.cameras is None
     with pytest.raises(ValueError, match=r"'stepz' \(did you mean 'steps'\?\)"):
         split_config({"stepz": 3, "dataset": "d", "output_dir": "o"}, ACTTaskConfig)
     with pytest.raises(ValueError, match="chunk"):
@@ -132,7 +138,7 @@ def test_config_files_and_unknown_fields(tmp_path: Path) -> None:
 
 def test_exact_resume_gives_the_same_loss_sequence(episodes: Path, tmp_path: Path) -> None:
     # Dropout and the CVAE noise are on, so an unrestored RNG would change the losses.
-    common = {"encoder": "sparsh", "encoder_kwargs": TINY_SPARSH}
+    common = {"observation": {"encoder": "sparsh", "encoder_kwargs": TINY_SPARSH}}
     straight = _train(episodes, tmp_path / "a", **common)
     assert straight.start_step == 0 and len(straight.losses) == 4
     assert sorted(straight.validation) == [2, 4]
@@ -207,8 +213,7 @@ def test_two_process_gloo_step_matches_one_process(
         "policy": policy,
         "val_episodes": 0,
         "checkpoint_every": 0,
-        "encoder": "sparsh",
-        "encoder_kwargs": TINY_SPARSH,
+        "observation": {"encoder": "sparsh", "encoder_kwargs": TINY_SPARSH},
     }
     ds = EpisodeDataset(episodes, chunk_size=8)  # val_episodes=0: every episode trains
     ranks = [
@@ -262,7 +267,10 @@ def test_two_process_gloo_step_matches_one_process(
 
 
 def test_a_random_frozen_encoder_is_refused_before_any_step(episodes: Path, tmp_path: Path) -> None:
-    common = {"encoder": "sparsh", "encoder_kwargs": TINY_SPARSH, "allow_random_frozen": False}
+    common = {
+        "observation": {"encoder": "sparsh", "encoder_kwargs": TINY_SPARSH},
+        "allow_random_frozen": False,
+    }
     with pytest.raises(ValueError, match="frozen in the policy") as info:
         _train(episodes, tmp_path / "random", **common)
     for remedy in (
@@ -306,7 +314,7 @@ def test_vision_pretrained_defaults_agree_with_the_study() -> None:
     }
     assert defaults == {"build": True, "act": True, "clip": True}
     assert inspect.signature(build).parameters["vision_backbone"].default == "resnet18"
-    assert ACTTaskConfig(dataset="d").vision_backbone == "resnet18"
+    assert ACTTaskConfig(dataset="d").observation.vision_backbone == "resnet18"
 
 
 def test_policy_carries_the_datasets_preprocessing_and_action_mode(episodes: Path) -> None:
@@ -315,10 +323,10 @@ def test_policy_carries_the_datasets_preprocessing_and_action_mode(episodes: Pat
 
     config = ACTTaskConfig(
         dataset=str(episodes),
-        encoder="resnet18",
-        encoder_kwargs={"img_size": [32, 32]},
+        observation=ObservationConfig(
+            encoder="resnet18", encoder_kwargs={"img_size": [32, 32]}, vision_backbone="resnet10t"
+        ),
         vision_pretrained=False,
-        vision_backbone="resnet10t",
         num_background_frames=NUM_BG,
         policy={**TINY_POLICY, "action_mode": "delta"},
     )

@@ -18,6 +18,7 @@ global L1; with the CVAE the ranks' means are averaged as usual.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -31,13 +32,13 @@ from torch.utils.data import DataLoader
 
 from ..act import ACTConfig, ACTPolicy
 from ..act.preprocess import PreprocessorConfig
-from ..config_files import build_config
+from ..config_files import ConfigError, build_config
 from ..constants import ACTION_PAD_KEY, WEIGHTS_NAME
 from ..data.dataset import EpisodeDataset
 from ..data.hdf5 import list_episodes, read_episode_info
 from ..data.samplers import EpochSampler
 from ..hub import load_state_dict_strict
-from ..observation import DEFAULT_VISION_BACKBONE, build, refuse_random_frozen
+from ..observation import ObservationConfig, build, refuse_random_frozen
 from ..transforms import for_encoder
 from .config import check_component
 from .distributed import DistContext
@@ -50,13 +51,10 @@ class ACTTaskConfig:
 
     Attributes:
         dataset: Folder of episode files (``*.hdf5``).
-        encoder: Tactile encoder name, or ``None`` for the vision-only baseline.
-        fusion: Fusion name (ignored without an encoder).
-        cameras: Cameras to use (default: all in the episodes).
-        tactile_sensors: Tactile sensors to use (default: all in the episodes).
-        encoder_kwargs: Architecture overrides of the tactile encoder.
-        fusion_kwargs: Extra fusion arguments (e.g. ``checkpoint`` of a CLIP-pretrained fusion).
-        vision_backbone: timm CNN of the cameras (the study: ``resnet18``).
+        observation: The observation encoder (:class:`~tactile_zoo.ObservationConfig`:
+            ``encoder`` (``None``: the vision-only baseline), ``fusion``, ``encoder_kwargs``,
+            ``fusion_kwargs``, ``vision_backbone``, ...). ``cameras`` / ``tactile_sensors``
+            ``None`` (the default) use all in the episodes; ``dim`` is ``policy.dim_model``.
         vision_pretrained: ImageNet initialisation of the camera CNN (the study: yes).
         tactile_pretrained: Load the tactile encoder's released weights.
         tactile_checkpoint: Or load the tactile encoder from this local checkpoint.
@@ -64,7 +62,7 @@ class ACTTaskConfig:
             (Sparsh, T3, UniT, SARL, or any CLIP fusion) but holds random weights (neither
             ``tactile_pretrained`` nor ``tactile_checkpoint``); off, setup refuses it.
         cache_dir: Hugging Face cache for pretrained weights.
-        policy: :class:`~tactile_zoo.act.ACTConfig` fields (``chunk_size``, ``lr``,
+        policy: The :class:`~tactile_zoo.act.ACTConfig` (``chunk_size``, ``lr``,
             ``backbone_lr``, ``weight_decay``, ``grad_clip_norm``, ``action_mode``, ...);
             ``dim_model`` is also the observation encoder's width, ``action_mode`` /
             ``delta_dims`` also the datasets'.
@@ -78,25 +76,24 @@ class ACTTaskConfig:
     """
 
     dataset: str
-    encoder: str | None = None
-    fusion: str = "concat"
-    cameras: list[str] | None = None
-    tactile_sensors: list[str] | None = None
-    encoder_kwargs: dict[str, Any] = field(default_factory=dict)
-    fusion_kwargs: dict[str, Any] = field(default_factory=dict)
-    vision_backbone: str = DEFAULT_VISION_BACKBONE
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
     vision_pretrained: bool = True
     tactile_pretrained: bool = False
     tactile_checkpoint: str | None = None
     allow_random_frozen: bool = False
     cache_dir: str | None = None
-    policy: dict[str, Any] = field(default_factory=dict)
+    policy: ACTConfig = field(default_factory=ACTConfig)
     val_episodes: int | list[int] = 1
     val_samples: int = 256
     num_background_frames: int = 50
     ddp_find_unused_parameters: bool | None = None
 
     def __post_init__(self) -> None:
+        # Python callers may give the nested parts as mappings; checked as a config file's.
+        if isinstance(self.observation, Mapping):
+            self.observation = build_config(ObservationConfig, self.observation, "observation")
+        if isinstance(self.policy, Mapping):
+            self.policy = build_config(ACTConfig, self.policy, "policy")
         if isinstance(self.val_episodes, int) and self.val_episodes < 0:
             raise ValueError(f"val_episodes must be >= 0, got {self.val_episodes}")
         if self.val_samples < 0 or self.num_background_frames <= 0:
@@ -104,15 +101,18 @@ class ACTTaskConfig:
                 "val_samples must be >= 0 and num_background_frames > 0, got "
                 f"{self.val_samples} and {self.num_background_frames}"
             )
-        self.act_config()  # fail on a bad policy override now, not after indexing the data
-        if self.encoder is not None:
-            check_component("encoder", self.encoder, self.encoder_kwargs, "encoder")
-            check_component("fusion", self.fusion, self.fusion_kwargs, "fusion")
-
-    def act_config(self) -> ACTConfig:
-        """The :class:`ACTConfig` built from :attr:`policy` (every field checked; a misspelt one
-        named as ``policy.<field>`` with the closest known one)."""
-        return build_config(ACTConfig, self.policy, "policy")
+        obs = self.observation
+        if obs.dim is not None and obs.dim != self.policy.dim_model:
+            raise ConfigError(
+                f"observation.dim ({obs.dim}) must equal policy.dim_model "
+                f"({self.policy.dim_model}); leave it out",
+                field="observation.dim",
+            )
+        if obs.encoder is not None:
+            check_component("encoder", obs.encoder, obs.encoder_kwargs, "observation.encoder")
+            check_component(
+                "fusion", obs.fusion or "concat", obs.fusion_kwargs, "observation.fusion"
+            )
 
 
 def split_episodes(
@@ -143,23 +143,14 @@ def build_policy(
     if not train_paths:
         raise ValueError("build_policy needs at least one training episode")
     info = read_episode_info(train_paths[0])
-    cameras = list(config.cameras) if config.cameras is not None else list(info.cameras)
-    sensors = (
-        list(config.tactile_sensors) if config.tactile_sensors is not None else list(info.tactile)
-    )
-    act = config.act_config()
+    act, obs = dataclasses.replace(config.policy), config.observation
+    cameras = list(obs.cameras) if obs.cameras is not None else list(info.cameras)
+    sensors = list(obs.tactile_sensors) if obs.tactile_sensors is not None else list(info.tactile)
     obs_encoder = build(
-        config.encoder,
-        config.fusion,
-        cameras=cameras,
-        tactile_sensors=sensors,
-        dim=act.dim_model,
-        vision_backbone=config.vision_backbone,
+        dataclasses.replace(obs, cameras=cameras, tactile_sensors=sensors, dim=act.dim_model),
         vision_pretrained=config.vision_pretrained,
         tactile_pretrained=config.tactile_pretrained,
         tactile_checkpoint=config.tactile_checkpoint,
-        encoder_kwargs=config.encoder_kwargs,
-        fusion_kwargs=config.fusion_kwargs,
         cache_dir=config.cache_dir,
     )
     tactile = obs_encoder.tactile_encoder
@@ -243,7 +234,7 @@ class ACTTask(TrainingTask):
         obs = self.policy.obs_encoder
         refuse_random_frozen(
             self.name,
-            self.config.encoder,
+            self.config.observation.encoder,
             obs.tactile_encoder,
             frozen=obs.tactile_frozen,
             allow=self.config.allow_random_frozen,
@@ -261,7 +252,7 @@ class ACTTask(TrainingTask):
         return self.policy.config.grad_clip_norm
 
     def describe(self) -> str:
-        c = self.config
+        c = self.config.observation
         what = "vision-only" if c.encoder is None else f"{c.encoder}+{c.fusion}"
         val = 0 if self.val_ds is None else self.val_ds.num_episodes
         return (
