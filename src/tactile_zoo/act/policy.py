@@ -25,7 +25,7 @@ import torch
 from ..constants import CAMERA_PREFIX
 from ..hub import PretrainedMixin, to_jsonable
 from ..observation import ObservationEncoder
-from ..registry import build_from_config, get_build_config, register_factory
+from ..registry import build_from_config, register_factory
 from .config import ACTConfig
 from .deploy import deployment_copy
 from .ensemble import TemporalEnsembler
@@ -209,7 +209,7 @@ class ACTPolicy(FastPathMixin, PretrainedMixin, ACT):
                 "config": to_jsonable(self.config.to_dict()),
                 "action_dim": self.action_dim,
                 "state_dim": self.state_dim,
-                "obs_encoder": get_build_config(self.obs_encoder),
+                "obs_encoder": self.obs_encoder.pretrained_config(),
                 "preprocessor": self.preprocessor.config.to_dict(),
             },
         }
