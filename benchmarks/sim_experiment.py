@@ -66,7 +66,7 @@ def record_demos(args: argparse.Namespace, out: Path) -> dict[str, Any]:
 
 def train(args: argparse.Namespace, name: str, demos: Path, work: Path) -> dict[str, Any]:
     from tactile_zoo.act import ACTConfig
-    from tactile_zoo.observation import ObservationConfig
+    from tactile_zoo.observation_config import ObservationConfig
     from tactile_zoo.training import RunConfig, fit
     from tactile_zoo.training.act import ACTTask, ACTTaskConfig
 

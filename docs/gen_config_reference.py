@@ -35,7 +35,7 @@ CONFIG_CLASSES: tuple[str, ...] = (
     "tactile_zoo.training.dino:DINOObjectiveConfig",
     "tactile_zoo.training.views:ViewAugmentConfig",
     # ---- observation encoder and policy ----
-    "tactile_zoo.observation:ObservationConfig",
+    "tactile_zoo.observation_config:ObservationConfig",
     "tactile_zoo.act.config:ACTConfig",
     # ---- tactile encoders ----
     "tactile_zoo.encoders.resnet:ResNetConfig",

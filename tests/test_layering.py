@@ -7,7 +7,7 @@ Layers, lowest first (a module may import its own layer and the ones below):
 1. components: encoders.*, fusion.*, transforms, data.*. Inside the layer, data.* stands on core
    alone (it is the storage format every other part reads), and fusion must not import data:
    a fusion combines features, it does not know where episodes come from.
-2. observation
+2. observation (and observation_config, the data it builds from)
 3. act.*
 4. training.*, rollout.*, analysis: the consumers of built models, side by side. analysis
    imports core (validation) and act (the attention analysis of a policy); it sits here, not in
@@ -71,6 +71,7 @@ CLASSIFICATION: dict[str, str] = {
     "tactile_zoo.transforms": "transforms",
     "tactile_zoo.data": "data",
     "tactile_zoo.observation": "observation",
+    "tactile_zoo.observation_config": "observation",
     "tactile_zoo.act": "act",
     "tactile_zoo.training": "training",
     "tactile_zoo.rollout": "rollout",

@@ -325,7 +325,7 @@ def test_unknown_vision_backbone_names_close_matches() -> None:
 
 
 def test_build_takes_an_observation_config_and_saves_it_as_is(tmp_path: Path) -> None:
-    from tactile_zoo.observation import ObservationConfig
+    from tactile_zoo.observation_config import ObservationConfig
 
     config = ObservationConfig(encoder="resnet18", fusion="film", cameras=["wrist"], dim=32)
     config.tactile_sensors = ["left"]

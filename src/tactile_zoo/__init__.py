@@ -31,7 +31,8 @@ from .registry import (
 )
 
 if TYPE_CHECKING:
-    from .observation import ObservationConfig, ObservationEncoder, build
+    from .observation import ObservationEncoder, build
+    from .observation_config import ObservationConfig
 
 __version__ = "0.1.0"
 
@@ -39,7 +40,7 @@ logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 # Public names defined outside the core, by the module that defines them.
 _LAZY_ATTRS = {
-    "ObservationConfig": "observation",
+    "ObservationConfig": "observation_config",
     "ObservationEncoder": "observation",
     "build": "observation",
 }

@@ -270,7 +270,7 @@ def act_demo(
 
     from .act import ACTConfig, ACTPolicy
     from .data.synthetic import grasp_script, make_synthetic_episodes
-    from .observation import ObservationConfig
+    from .observation_config import ObservationConfig
     from .training import RunConfig, fit
     from .training.act import ACTTask, ACTTaskConfig
 

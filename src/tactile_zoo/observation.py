@@ -22,10 +22,10 @@ hold trained weights: :func:`build` logs a warning when it holds its random init
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import difflib
 import logging
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
@@ -48,6 +48,7 @@ from .hub import (
     resolve_weight_source,
     to_jsonable,
 )
+from .observation_config import DEFAULT_VISION_BACKBONE, ObservationConfig
 from .pos_embed import sine_1d, sine_2d
 from .protocols import Fusion, TactileEncoder
 from .registry import (
@@ -56,15 +57,13 @@ from .registry import (
     create_fusion,
     register_factory,
 )
-from .validation import check_flags, check_images, check_positive_int
+from .validation import check_flags, check_images
 
 if TYPE_CHECKING:
     from .encoders.resnet import ResNetEncoder
 
 logger = logging.getLogger(__name__)
 
-#: The study's camera backbone (LeRobot's ACT default too).
-DEFAULT_VISION_BACKBONE = "resnet18"
 #: Camera values may leave [0, 1] by this much (resampling, augmentation) before a forward
 #: refuses them: 0..255 images and ImageNet-normalised ones both fall far outside.
 CAMERA_RANGE_SLACK = 0.5
@@ -457,55 +456,6 @@ class ObservationEncoder(PretrainedMixin, nn.Module):
         return layout
 
 
-@dataclass
-class ObservationConfig:
-    """What an :class:`ObservationEncoder` is built from: the one description of it.
-
-    :func:`build` takes it, the module's ``config.json`` stores it as is (resolved: the width a
-    fusion checkpoint was saved with, the tactile encoder's own arguments) and the training
-    task configs nest it (``observation:``). How the weights are loaded (``vision_pretrained``,
-    ``tactile_pretrained``, ``tactile_checkpoint``, ``cache_dir``) is not part of it: a saved
-    module holds every weight.
-
-    Attributes:
-        encoder: Tactile encoder name (see :func:`tactile_zoo.list_encoders`), or ``None`` for
-            the vision-only baseline.
-        fusion: Fusion name (see :func:`tactile_zoo.list_fusions`); ignored without an encoder.
-        cameras: Camera names, read from ``observation.images.<name>`` (``None``: not chosen
-            yet; a training task fills in the episodes' cameras, :func:`build` refuses it).
-        tactile_sensors: Tactile sensor names, read from ``observation.tactile.<name>``
-            (``None`` as for ``cameras``).
-        dim: Output token width (ACT's ``dim_model``); ``None``: the width a fusion
-            ``checkpoint`` folder was saved with, else 512.
-        vision_backbone: timm CNN of the cameras (LeRobot's ``vision_backbone``; the study's
-            ``resnet18``).
-        encoder_kwargs: Architecture overrides for the tactile encoder.
-        fusion_kwargs: Extra arguments for the fusion (``dim``, ``tactile_dim`` and
-            ``num_tactile_sensors`` are filled in).
-    """
-
-    encoder: str | None = None
-    fusion: str | None = "concat"
-    cameras: list[str] | None = None
-    tactile_sensors: list[str] | None = None
-    dim: int | None = None
-    vision_backbone: str = DEFAULT_VISION_BACKBONE
-    encoder_kwargs: dict[str, Any] = field(default_factory=dict)
-    fusion_kwargs: dict[str, Any] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        if self.cameras is not None:
-            self.cameras = list(self.cameras)
-        if self.tactile_sensors is not None:
-            self.tactile_sensors = list(self.tactile_sensors)
-        self.encoder_kwargs, self.fusion_kwargs = (
-            dict(self.encoder_kwargs or {}),
-            dict(self.fusion_kwargs or {}),
-        )
-        if self.dim is not None:
-            check_positive_int(self.dim, "ObservationConfig.dim")
-
-
 #: What build()'s architecture arguments give when left at their defaults.
 _DEFAULT_ARGUMENTS = ObservationConfig(cameras=["wrist", "side"], tactile_sensors=["left", "right"])
 
@@ -543,25 +493,19 @@ def build(
         A warning is logged when its tactile encoder is frozen in the policy but holds random
         weights (see :func:`random_frozen_message`).
     """
+    given = (fusion, list(cameras), list(tactile_sensors), dim, vision_backbone)
     arguments = ObservationConfig(
-        None if isinstance(encoder, ObservationConfig) else encoder,
-        fusion,
-        list(cameras),
-        list(tactile_sensors),
-        dim,
-        vision_backbone,
-        dict(encoder_kwargs or {}),
-        dict(fusion_kwargs or {}),
+        None, *given, dict(encoder_kwargs or {}), dict(fusion_kwargs or {})
     )
-    if isinstance(encoder, ObservationConfig):
-        if arguments != _DEFAULT_ARGUMENTS:
-            raise TypeError(
-                "build(ObservationConfig(...)): pass the architecture in the config, not also "
-                "as arguments"
-            )
+    if not isinstance(encoder, ObservationConfig):
+        config = dataclasses.replace(arguments, encoder=encoder)
+    elif arguments == _DEFAULT_ARGUMENTS:
         config = encoder
     else:
-        config = arguments
+        raise TypeError(
+            "build(ObservationConfig(...)): pass the architecture in the config, not also as "
+            "arguments"
+        )
     module = _build(
         config,
         vision_pretrained=vision_pretrained,

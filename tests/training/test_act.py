@@ -16,7 +16,7 @@ from tactile_zoo.act import ACTConfig, ACTPolicy
 from tactile_zoo.cli import main
 from tactile_zoo.data import EpisodeDataset, make_synthetic_episodes
 from tactile_zoo.data.samplers import EpochSampler, ShardedBatchSampler
-from tactile_zoo.observation import ObservationConfig
+from tactile_zoo.observation_config import ObservationConfig
 from tactile_zoo.training import FitResult, fit, latest_checkpoint
 from tactile_zoo.training.act import ACTTask, ACTTaskConfig
 from tactile_zoo.training.config import split_config

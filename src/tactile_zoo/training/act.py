@@ -38,7 +38,8 @@ from ..data.dataset import EpisodeDataset
 from ..data.hdf5 import list_episodes, read_episode_info
 from ..data.samplers import EpochSampler
 from ..hub import load_state_dict_strict
-from ..observation import ObservationConfig, build, refuse_random_frozen
+from ..observation import build, refuse_random_frozen
+from ..observation_config import ObservationConfig
 from ..transforms import for_encoder
 from .config import check_component
 from .distributed import DistContext
