@@ -23,7 +23,7 @@ from tactile_zoo.data import (
     write_episode,
 )
 from tactile_zoo.data.check import check_episode
-from tactile_zoo.data.hdf5 import EpisodeFileError
+from tactile_zoo.data.episode_reader import EpisodeFileError
 from tactile_zoo.protocols import InputSpec
 from tactile_zoo.transforms import for_encoder
 

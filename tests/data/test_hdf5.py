@@ -19,7 +19,7 @@ from tactile_zoo.data import (
     read_episode_info,
     write_episode,
 )
-from tactile_zoo.data.hdf5 import EpisodeFileError
+from tactile_zoo.data.episode_reader import EpisodeFileError
 
 
 def _episode(t: int = 7, seed: int = 0) -> Episode:

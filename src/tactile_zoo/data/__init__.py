@@ -2,14 +2,12 @@
 
 from .dataset import EpisodeDataset
 from .episode import Episode
+from .episode_reader import EpisodeInfo, read_episode, read_episode_info
 from .hdf5 import (
-    EpisodeInfo,
     EpisodeWriter,
     compress_episode,
     episode_path,
     list_episodes,
-    read_episode,
-    read_episode_info,
     write_episode,
 )
 from .samplers import GripperGatedSampler

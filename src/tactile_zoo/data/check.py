@@ -5,7 +5,7 @@ one pass:
 
 - **structure**: the file opens, the required datasets exist with their ranks and dtypes
   (uint8 frames), each stream's length matches ``/observations/qpos``, the root attributes
-  have their types (:func:`~tactile_zoo.data.hdf5.read_episode_info`);
+  have their types (:func:`~tactile_zoo.data.episode_reader.read_episode_info`);
 - **frames**: every chunk of every camera and tactile stream decodes (a corrupt chunk names its
   dataset);
 - **values**: state and actions are finite;
@@ -17,7 +17,7 @@ one pass:
   folder's first episode.
 
 Every file of the folder gets its verdict: a file that cannot be read (truncated, a damaged
-object header, any :class:`~tactile_zoo.data.hdf5.EpisodeFileError`, or an unforeseen error) is
+object header, any :class:`~tactile_zoo.data.episode_reader.EpisodeFileError`, or an unforeseen error) is
 one report line with its reason, and the check goes on to the next file. The functions return
 reports; the CLI prints them (the library prints nothing).
 """

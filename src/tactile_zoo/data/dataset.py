@@ -50,8 +50,15 @@ from ..validation import background_contact_message
 from .actions import check_action_mode, chunk_moments, resolve_delta_dims, to_delta
 from .camera import camera_to_tensor
 from .episode import Episode
-from .episode_reader import FRAME_DTYPE, episode_read_errors, open_episode, read_step_arrays
-from .hdf5 import EpisodeInfo, list_episodes, read_episode_info
+from .episode_reader import (
+    FRAME_DTYPE,
+    EpisodeInfo,
+    episode_read_errors,
+    open_episode,
+    read_episode_info,
+    read_step_arrays,
+)
+from .hdf5 import list_episodes
 
 logger = logging.getLogger(__name__)
 
@@ -121,9 +128,9 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
     - ``episode_index``, ``frame_index``: ``()`` int64.
 
     Every file's metadata, per-step arrays and stream dtypes are checked when the dataset is
-    built (:func:`~tactile_zoo.data.hdf5.read_episode_info`): a damaged file, or frames that are
+    built (:func:`~tactile_zoo.data.episode_reader.read_episode_info`): a damaged file, or frames that are
     not uint8 (``docs/data.md``, "Frame values"), raise
-    :class:`~tactile_zoo.data.hdf5.EpisodeFileError` naming the file and the dataset before
+    :class:`~tactile_zoo.data.episode_reader.EpisodeFileError` naming the file and the dataset before
     any item is served.
 
     Frames are read lazily: each process opens its own file handles on first use (safe with

@@ -58,14 +58,11 @@ from ..constants import (
 from ..protocols import ColorOrder
 from .episode import Episode
 
-# Reading lives in its own module; its names are importable from here as before.
+# Reading lives in its own module (read_episode_info is still imported from here by
+# training/encoder_task.py; its home is episode_reader).
 from .episode_reader import (
     INTERRUPTED_ATTR,
     INTERRUPTED_BY_ATTR,
-    EpisodeFileError,
-    EpisodeInfo,
-    episode_read_errors,
-    open_episode,
     read_episode,
     read_episode_info,
 )
@@ -511,17 +508,10 @@ class EpisodeWriter:
 
 
 __all__ = [
-    "INTERRUPTED_ATTR",
-    "INTERRUPTED_BY_ATTR",
-    "EpisodeFileError",
-    "EpisodeInfo",
     "EpisodeWriter",
     "compress_episode",
     "episode_path",
-    "episode_read_errors",
     "list_episodes",
-    "open_episode",
-    "read_episode",
     "read_episode_info",
     "write_episode",
 ]

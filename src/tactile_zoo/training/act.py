@@ -35,7 +35,8 @@ from ..act.preprocess import PreprocessorConfig
 from ..config_files import ConfigError, build_config
 from ..constants import ACTION_PAD_KEY, WEIGHTS_NAME
 from ..data.dataset import EpisodeDataset
-from ..data.hdf5 import list_episodes, read_episode_info
+from ..data.episode_reader import read_episode_info
+from ..data.hdf5 import list_episodes
 from ..data.samplers import EpochSampler
 from ..hub import load_state_dict_strict
 from ..observation import build, refuse_random_frozen
