@@ -65,6 +65,8 @@ def record_demos(args: argparse.Namespace, out: Path) -> dict[str, Any]:
 
 
 def train(args: argparse.Namespace, name: str, demos: Path, work: Path) -> dict[str, Any]:
+    from tactile_zoo.act import ACTConfig
+    from tactile_zoo.observation_config import ObservationConfig
     from tactile_zoo.training import RunConfig, fit
     from tactile_zoo.training.act import ACTTask, ACTTaskConfig
 
@@ -72,11 +74,13 @@ def train(args: argparse.Namespace, name: str, demos: Path, work: Path) -> dict[
     task = ACTTask(
         ACTTaskConfig(
             dataset=str(demos),
-            encoder=encoder,
-            fusion=fusion,
-            encoder_kwargs={"img_size": list(args.tactile_hw)} if encoder else {},
+            observation=ObservationConfig(
+                encoder=encoder,
+                fusion=fusion,
+                encoder_kwargs={"img_size": list(args.tactile_hw)} if encoder else {},
+            ),
             vision_pretrained=False,
-            policy=dict(POLICY),
+            policy=ACTConfig(**POLICY),
             val_episodes=2,
             val_samples=64,
             num_background_frames=args.background,
@@ -114,13 +118,13 @@ def evaluate(args: argparse.Namespace, export: str) -> dict[str, Any]:
     from tactile_zoo.stats import stage_table
 
     policy = ACTPolicy.from_pretrained(export)
-    pre = policy.preprocessor
+
     station = SimStation(
         args.task,
         seed=args.eval_seed,
-        cameras=tuple(pre.cameras),
+        cameras=policy.cameras,
         camera_hw=tuple(args.camera_hw),
-        tactile=bool(pre.tactile_sensors),
+        tactile=bool(policy.tactile_sensors),
     )
     runner = PolicyRunner(policy, station, num_background_frames=args.background)
     start, outcomes = time.perf_counter(), []

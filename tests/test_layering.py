@@ -8,11 +8,12 @@ Layers, lowest first (a module may import its own layer and the ones below):
    stand on core alone (the building blocks of every model; the storage format every other part
    reads), and fusion must not import data: a fusion combines features, it does not know where
    episodes come from.
-2. observation
+2. observation (and observation_config, the data it builds from)
 3. act.*
 4. training.*, rollout.*, analysis, stats: the consumers of built models and of their
    evaluations, side by side (stats: success rates and their intervals). analysis
-   imports only core today (validation); it sits here, not in core, because probing embeddings
+   imports core (validation) and act (the attention analysis of a policy); it sits here, not in
+   core, because probing embeddings
    is a use of trained encoders and may come to need them, while nothing below should depend
    on it. Inside training the runtime never imports a task (``TASK_MODULES``): tasks plug into
    the runtime, so the runtime must stay usable without any one of them.
@@ -70,6 +71,7 @@ CLASSIFICATION: dict[str, str] = {
     "tactile_zoo.transforms": "transforms",
     "tactile_zoo.data": "data",
     "tactile_zoo.observation": "observation",
+    "tactile_zoo.observation_config": "observation",
     "tactile_zoo.act": "act",
     "tactile_zoo.training": "training",
     "tactile_zoo.rollout": "rollout",

@@ -32,13 +32,18 @@ from .registry import (
 
 if TYPE_CHECKING:
     from .observation import ObservationEncoder, build
+    from .observation_config import ObservationConfig
 
 __version__ = "0.1.0"
 
 logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 # Public names defined outside the core, by the module that defines them.
-_LAZY_ATTRS = {"ObservationEncoder": "observation", "build": "observation"}
+_LAZY_ATTRS = {
+    "ObservationConfig": "observation_config",
+    "ObservationEncoder": "observation",
+    "build": "observation",
+}
 
 
 def __getattr__(name: str) -> Any:
@@ -63,6 +68,7 @@ __all__ = [
     "CheckpointMismatchError",
     "Fusion",
     "InputSpec",
+    "ObservationConfig",
     "ObservationEncoder",
     "TactileEncoder",
     "WeightSource",
