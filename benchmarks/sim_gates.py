@@ -1,13 +1,15 @@
 """Gates of the sim tasks: the scripted expert with touch must succeed in >= 95% of seeded
 episodes, the same expert blind to touch in <= 50% on the touch-dependent tasks (on Wipe, the
-visually guided one, the blind rate is reported, not gated).
+visually guided one, the blind rate is reported, not gated), and so must the clever-blind
+baseline (:mod:`tactile_zoo.sim.baselines`: everything but touch, its own state included).
 
     PYTHONPATH=src python benchmarks/sim_gates.py --episodes 100 --workers 2 \
         --out benchmarks/results/sim_gates.json
 
 Runs without rendering (the experts read the simulator, not the images), one process per
 (task, expert) share of the episodes; episode ``i`` uses seed ``i`` for both experts, so they
-meet the same hidden stiffnesses.
+meet the same hidden stiffnesses (``--first-seed`` shifts them, e.g. to seeds the baselines
+were not tuned on).
 """
 
 from __future__ import annotations
@@ -23,12 +25,20 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def run_share(task: str, touch: bool, seeds: list[int]) -> list[dict]:
+#: Expert columns: the touch expert, the open-loop blind one, the clever-blind baseline.
+EXPERTS = ("touch", "blind", "clever_blind")
+
+
+def run_share(task: str, kind: str, seeds: list[int]) -> list[dict]:
+    from tactile_zoo.sim.baselines import make_clever_blind
     from tactile_zoo.sim.env import SimStation
     from tactile_zoo.sim.experts import make_expert
 
     station = SimStation(task, cameras=(), tactile=False)
-    expert = make_expert(station, touch=touch)
+    if kind == "clever_blind":
+        expert = make_clever_blind(station)
+    else:
+        expert = make_expert(station, touch=kind == "touch")
     rows = []
     for seed in seeds:
         obs = station.reset(seed=seed)
@@ -52,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--tasks", nargs="+", default=["TouchSqueeze", "PressHold", "Wipe"])
+    parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
     from tactile_zoo.sim.tasks import STAGES, make_task
@@ -61,18 +72,25 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         for task in args.tasks:
-            for touch in (True, False):
+            kinds = EXPERTS if make_task(task).touch_dependent else EXPERTS[:2]
+            for kind in kinds:
                 for k in range(args.workers):
-                    seeds = list(range(k, args.episodes, args.workers))
-                    jobs.append(((task, touch), pool.submit(run_share, task, touch, seeds)))
-        results: dict[tuple[str, bool], list[dict]] = {}
+                    seeds = list(
+                        range(args.first_seed + k, args.first_seed + args.episodes, args.workers)
+                    )
+                    jobs.append(((task, kind), pool.submit(run_share, task, kind, seeds)))
+        results: dict[tuple[str, str], list[dict]] = {}
         for key, job in jobs:
             results.setdefault(key, []).extend(job.result())
-    report = {"episodes": args.episodes, "seconds": round(time.perf_counter() - start, 1)}
-    for (task, touch), rows in results.items():
+    report = {
+        "episodes": args.episodes,
+        "first_seed": args.first_seed,
+        "seconds": round(time.perf_counter() - start, 1),
+    }
+    for (task, kind), rows in results.items():
         rows.sort(key=lambda r: r["seed"])
         stage_rate = {s: sum(r["stages"][s] for r in rows) / len(rows) for s in STAGES}
-        name = f"{task}/{'touch' if touch else 'blind'}"
+        name = f"{task}/{kind}"
         wins = sum(r["stages"][STAGES[-1]] for r in rows)
         ci = wilson_interval(wins, len(rows))
         report[name] = {
@@ -89,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
         gates[task] = {"expert >= 0.95": report[f"{task}/touch"]["success"] >= 0.95}
         if make_task(task).touch_dependent:
             gates[task]["blind <= 0.50"] = report[f"{task}/blind"]["success"] <= 0.50
+            clever = report[f"{task}/clever_blind"]["success"] <= 0.50
+            gates[task]["clever_blind <= 0.50"] = clever
     report["gates"] = gates
     sys.stdout.write(json.dumps(gates) + "\n")
     if args.out is not None:

@@ -1,0 +1,62 @@
+"""Leak audit of the touch-hidden sim tasks (:mod:`tactile_zoo.sim.audit`): held-out ridge R^2
+of the hidden log stiffness at the decision steps from (cameras + state history), from the
+background-subtracted DIGIT frames, and from the state history alone.
+
+    PYTHONPATH=src python benchmarks/sim_leak_audit.py --task TouchSqueeze PressHold \
+        --episodes 30 --out benchmarks/results/sim_leak_audit.json
+
+The issue's criterion (touch necessary): cameras + state R^2 <= 0.3 and tactile R^2 >= 0.8.
+Episode ``i`` uses seed ``seed + i`` (default 10000: seeds the gates and tests never use).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", nargs="+", default=["TouchSqueeze", "PressHold"])
+    parser.add_argument("--episodes", type=int, default=30)
+    parser.add_argument("--seed", type=int, default=10_000)
+    parser.add_argument("--camera-hw", type=int, nargs=2, default=(48, 64))
+    parser.add_argument("--history", type=int, default=8)
+    parser.add_argument("--steps-per-episode", type=int, default=24)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args(argv)
+    from tactile_zoo.sim.audit import FEATURE_SETS, leak_audit
+
+    report: dict[str, object] = {"command": " ".join(sys.argv)}
+    sys.stdout.write(f"{'task':14s}" + "".join(f"{k:>14s}" for k in FEATURE_SETS) + "  met\n")
+    ok = True
+    for task in args.task:
+        start = time.perf_counter()
+        result = leak_audit(
+            task,
+            args.episodes,
+            args.seed,
+            camera_hw=tuple(args.camera_hw),
+            history=args.history,
+            steps_per_episode=args.steps_per_episode,
+        )
+        result["seconds"] = round(time.perf_counter() - start, 1)
+        report[task] = result
+        met = all(result["criterion"].values())
+        ok &= met
+        r2 = "".join(f"{result['probes'][k]['r2']:14.3f}" for k in FEATURE_SETS)
+        sys.stdout.write(f"{task:14s}{r2}  {'met' if met else 'not met'}\n")
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report, indent=1) + "\n")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

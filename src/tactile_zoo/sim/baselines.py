@@ -1,0 +1,173 @@
+"""Clever-blind baselines: scripted policies that use everything except touch.
+
+The blind experts (:func:`~tactile_zoo.sim.experts.make_expert` with ``touch=False``) run
+open loop at the nominal stiffness. A policy that sees its own state can do better: a
+position servo's tracking error under load is a force sensor. These baselines read only what
+a touch-blind policy has, the observed state (joint positions, finger opening), the commands
+they issued themselves, and object positions (what a camera shows, as the experts do), never
+a DIGIT frame or the solver's contact forces. If one of them succeeds in more than half of a
+task's episodes, the task's hidden quantity leaks outside touch (gated like the blind expert,
+``benchmarks/sim_gates.py``):
+
+- :class:`ServoOffsetSqueezer` (TouchSqueeze): closes until the fingers stall on the block,
+  then commands ``opening - SERVO_OFFSET``; the finger servo's stiffness turns that offset
+  into the window's force whatever the plates' stiffness.
+- :class:`ArmOffsetPresser` (PressHold): presses until the arm's tracking error along z (the
+  TCP of the commanded joints minus the TCP of the observed joints, by forward kinematics)
+  says the platen pushes back with the window's force, and holds that error.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..constants import STATE_KEY
+from ..rollout.station import Observation
+from ._gl import import_mujoco
+from .env import SimStation
+from .experts import FAST, SLOW, PressExpert, SqueezeExpert
+from .scene import GRIPPER_MAX
+from .tasks import PressHold, TouchSqueeze
+
+
+def _state(obs: Observation) -> np.ndarray:
+    return np.asarray(obs[STATE_KEY], dtype=float)
+
+
+class ServoOffsetSqueezer(SqueezeExpert):
+    """TouchSqueeze without touch: the finger-servo offset as the force.
+
+    The command never runs more than :attr:`SERVO_OFFSET` ahead of the observed opening, so
+    the closing stalls on the block at that offset, which the finger servo turns into the
+    window's grip force at any plate stiffness; once the opening has stalled for
+    ``hold_steps + HOLD_MARGIN`` steps it lifts.
+    """
+
+    #: Command - opening while squeezing (m): about 6 N through the finger servo (the audit
+    #: of issue 22 measured 2.400 +/- 0.001 mm during the touch expert's holds).
+    SERVO_OFFSET = 0.00239
+    #: Steps held beyond the task's ``hold_steps`` before lifting.
+    HOLD_MARGIN = 10
+    #: Opening change per step (m) below which the fingers count as stalled.
+    STALL = 1e-4
+
+    def __init__(self, station: SimStation) -> None:
+        super().__init__(station, touch=False)
+
+    def reset(self, obs: Observation) -> None:
+        super().reset(obs)
+        self._opening = float(_state(obs)[7])
+        self._stalled = 0
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        task = self.station.task
+        assert isinstance(task, TouchSqueeze)
+        opening = float(_state(obs)[7])
+        moved, self._opening = abs(opening - self._opening), opening
+        if self._phase != "close":
+            return super().__call__(obs)
+        self._grip = max(self._grip - 0.002, opening - self.SERVO_OFFSET)
+        in_contact = moved < self.STALL and opening < GRIPPER_MAX - 0.005
+        self._stalled = self._stalled + 1 if in_contact else 0
+        if self._stalled >= task.hold_steps + self.HOLD_MARGIN:
+            self._set("lift")
+        return self._action()
+
+
+class ArmOffsetPresser(PressExpert):
+    """PressHold without touch: the arm servos' tracking error as the press force.
+
+    Over the platen it lets the arm settle, takes the TCP height error (commanded minus
+    observed, by forward kinematics of the joints) as the unloaded baseline, then lowers the
+    target until the error has grown by ``target_force / ARM_STIFFNESS`` and regulates it
+    there for the hold, then lifts.
+    """
+
+    #: Effective stiffness (N/m) of the arm's position servos along z at the press pose,
+    #: fitted by hand on PressHold seeds 0-15 (the lag-compensated height error against the
+    #: solver's platen force while tuning; the policy itself never reads that force).
+    ARM_STIFFNESS = 14_000.0
+    #: Steps held beyond the task's ``hold_steps`` before lifting.
+    HOLD_MARGIN = 15
+    #: Steps over the platen, still, before the baseline is read, and the height there (m).
+    SETTLE = 20
+    CLEARANCE = 0.02
+    #: Servo lag in control steps (a 6 mm/step descent trails by ~13 mm) and the force
+    #: estimate's smoothing (steps).
+    LAG = 2.2
+    SMOOTH = 5.0
+
+    def reset(self, obs: Observation) -> None:
+        super().reset(obs)
+        self._last_z = self._tcp_z(_state(obs)[:7])
+
+    def __init__(self, station: SimStation) -> None:
+        super().__init__(station, touch=False)
+        self._mj = import_mujoco()
+        self._fk = self._mj.MjData(station.model)
+
+    def _press_z(self) -> float:
+        # The expert's reset and grasp read the gels' force as a baseline; blind, there is none.
+        return 0.0
+
+    def _tcp_z(self, q: np.ndarray) -> float:
+        scene = self.station.scene
+        self._fk.qpos[scene.arm_qpos] = q
+        self._mj.mj_kinematics(self.station.model, self._fk)
+        return float(self._fk.site_xpos[scene.tcp_site][2])
+
+    def _offset(self, obs: Observation) -> float:
+        """Commanded minus observed TCP height (m): negative when something pushes up."""
+        return self._tcp_z(self._q) - self._tcp_z(_state(obs)[:7])
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        st = self.station
+        task = st.task
+        assert isinstance(task, PressHold)
+        if self._phase in ("blank", "grip"):
+            return self._grasp(task.HOLD_WIDTH)
+        target_f = float(np.mean(task.window))
+        last_z, self._last_z = self._last_z, self._tcp_z(_state(obs)[:7])
+        peg_bottom = st.data.xpos[task._peg_body][2] - task.PEG[2]
+        if self._phase == "start":
+            self._start_z = float(self._tcp[2])
+            self._set("descend")
+        if self._phase == "descend":
+            # To CLEARANCE above the platen (its top is what a camera shows), then stand still:
+            # the arm lags a fast target by ~13 mm, so the peg is measured there again.
+            goal = self._tcp[2] - (peg_bottom - task.TOP) + self.CLEARANCE
+            if self._goto([*self._tcp[:2], goal], FAST):
+                self._set("settle")
+        elif self._phase == "settle":
+            self._goto(self._tcp, 1.0)
+            if self._phase_t >= self.SETTLE:
+                self._zero = self._offset(obs)
+                self._force = 0.0
+                self._set("press")
+        elif self._phase == "press":
+            # Part of the tracking error is the servos' lag behind a moving target (about
+            # LAG steps of the observed motion), the rest the load; smoothed over ~SMOOTH steps.
+            lag = self.LAG * (self._last_z - last_z)
+            raw = -(self._offset(obs) - lag - self._zero) * self.ARM_STIFFNESS
+            self._force += (raw - self._force) / self.SMOOTH
+            step = float(np.clip((target_f - self._force) * 1e-4, -5e-4, 5e-4))
+            self._goto([*self._tcp[:2], self._tcp[2] - step], 1.0)
+            band = 0.25 * (task.window[1] - task.window[0])
+            arrived = self._settled > 0 or abs(self._force - target_f) < band
+            self._settled += int(arrived)
+            if self._settled >= task.hold_steps + self.HOLD_MARGIN:
+                self._set("lift")
+        elif self._phase == "lift":
+            self._goto([*self._tcp[:2], self._start_z], SLOW)
+        return self._action()
+
+
+def make_clever_blind(station: SimStation) -> Any:
+    """The clever-blind baseline of ``station``'s task (touch-hidden tasks only)."""
+    if isinstance(station.task, TouchSqueeze):
+        return ServoOffsetSqueezer(station)
+    if isinstance(station.task, PressHold):
+        return ArmOffsetPresser(station)
+    raise KeyError(f"no clever-blind baseline for task {station.task.name!r} (nothing hidden)")
