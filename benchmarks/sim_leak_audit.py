@@ -5,7 +5,9 @@ background-subtracted DIGIT frames, and from the state history alone.
     PYTHONPATH=src python benchmarks/sim_leak_audit.py --task TouchSqueeze PressHold \
         --episodes 30 --out benchmarks/results/sim_leak_audit.json
 
-The issue's criterion (touch necessary): cameras + state R^2 <= 0.3 and tactile R^2 >= 0.8.
+The issue's criterion (touch necessary): cameras + state R^2 <= 0.3 and tactile R^2 >= 0.8,
+checked in two windows of decision steps: ``contact`` (spread over the whole contact) and
+``onset`` (its first ``--onset-steps`` steps, before the expert's force loop has settled).
 Episode ``i`` uses seed ``seed + i`` (default 10000: seeds the gates and tests never use).
 """
 
@@ -29,12 +31,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--camera-hw", type=int, nargs=2, default=(48, 64))
     parser.add_argument("--history", type=int, default=8)
     parser.add_argument("--steps-per-episode", type=int, default=24)
+    parser.add_argument("--onset-steps", type=int, default=12)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
     from tactile_zoo.sim.audit import FEATURE_SETS, leak_audit
 
     report: dict[str, object] = {"command": " ".join(sys.argv)}
-    sys.stdout.write(f"{'task':14s}" + "".join(f"{k:>14s}" for k in FEATURE_SETS) + "  met\n")
+    sys.stdout.write(
+        f"{'task':14s}{'window':>9s}" + "".join(f"{k:>14s}" for k in FEATURE_SETS) + "  met\n"
+    )
     ok = True
     for task in args.task:
         start = time.perf_counter()
@@ -45,13 +50,15 @@ def main(argv: list[str] | None = None) -> int:
             camera_hw=tuple(args.camera_hw),
             history=args.history,
             steps_per_episode=args.steps_per_episode,
+            onset_steps=args.onset_steps,
         )
         result["seconds"] = round(time.perf_counter() - start, 1)
         report[task] = result
-        met = all(result["criterion"].values())
-        ok &= met
-        r2 = "".join(f"{result['probes'][k]['r2']:14.3f}" for k in FEATURE_SETS)
-        sys.stdout.write(f"{task:14s}{r2}  {'met' if met else 'not met'}\n")
+        for window, probes in result["probes"].items():
+            met = all(result["criterion"][window].values())
+            ok &= met
+            r2 = "".join(f"{probes[k]['r2']:14.3f}" for k in FEATURE_SETS)
+            sys.stdout.write(f"{task:14s}{window:>9s}{r2}  {'met' if met else 'not met'}\n")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(report, indent=1) + "\n")

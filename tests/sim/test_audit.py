@@ -60,11 +60,15 @@ def test_probe_rejects_too_few_episodes() -> None:
 
 
 def test_leak_audit_runs_end_to_end() -> None:
-    result = leak_audit("TouchSqueeze", 4, 7, camera_hw=(24, 32), steps_per_episode=3, history=2)
-    assert set(result["probes"]) == set(FEATURE_SETS)
-    assert all(np.isfinite(p["r2"]) for p in result["probes"].values())
+    result = leak_audit(
+        "TouchSqueeze", 4, 7, camera_hw=(24, 32), steps_per_episode=3, onset_steps=3, history=2
+    )
+    assert set(result["probes"]) == {"contact", "onset"}
+    for probes in result["probes"].values():
+        assert set(probes) == set(FEATURE_SETS)
+        assert all(np.isfinite(p["r2"]) for p in probes.values())
     assert all(n > 0 for n in result["decision_steps_per_episode"])
-    assert result["samples"] == 12
+    assert result["samples"] == {"contact": 12, "onset": 12}
 
 
 def test_leak_audit_rejects_a_task_without_a_hidden_stiffness() -> None:

@@ -202,6 +202,9 @@ class Recording:
     blocks: dict[str, np.ndarray]
     target: np.ndarray
     episode: np.ndarray
+    #: Which window each row belongs to: ``hold`` (evenly spaced over all the episode's
+    #: decision steps) and/or ``onset`` (its first ``onset_steps`` decision steps).
+    windows: dict[str, np.ndarray]
     decision_steps: list[int]
 
 
@@ -215,11 +218,15 @@ def record(
     tactile_factor: int = 8,
     history: int = 8,
     steps_per_episode: int = 24,
+    onset_steps: int = 12,
     expert: Callable[[SimStation], Any] | None = None,
 ) -> Recording:
     """Run ``episodes`` touch-expert episodes of ``task`` (episode ``i`` from seed
-    ``seed + i``) and collect the three feature sets at up to ``steps_per_episode`` evenly
-    spaced decision steps of each (:func:`decision_step`)."""
+    ``seed + i``) and collect the feature sets at up to ``steps_per_episode`` evenly
+    spaced decision steps of each (:func:`decision_step`), the ``contact`` window, and at its
+    first ``onset_steps`` decision steps, the ``onset`` window (while the touch expert is still
+    closing its force loop: once it regulates, the force, and so the frames, are the same at
+    every stiffness)."""
     from .experts import make_expert
 
     station = SimStation(task, seed=seed, camera_hw=camera_hw, tactile=True)
@@ -230,6 +237,7 @@ def record(
     rows: dict[str, list[np.ndarray]] = {k: [] for k in FEATURE_SETS}
     target: list[float] = []
     episode_ids: list[int] = []
+    in_window: dict[str, list[bool]] = {"contact": [], "onset": []}
     counts: list[int] = []
     try:
         for ep in range(episodes):
@@ -285,8 +293,11 @@ def record(
             if not steps:
                 log.warning("leak audit: episode %d of %s had no decision step", ep, task)
                 continue
-            pick = np.unique(np.linspace(0, len(steps) - 1, steps_per_episode).round().astype(int))
-            for i in pick:
+            spread = np.linspace(0, len(steps) - 1, steps_per_episode).round().astype(int)
+            onset = np.arange(min(onset_steps, len(steps)))
+            for i in np.union1d(spread, onset):
+                in_window["contact"].append(bool(np.isin(i, spread)))
+                in_window["onset"].append(bool(i < onset_steps))
                 for k in FEATURE_SETS:
                     rows[k].append(steps[i][k])
                 target.append(float(np.log(station.task.params["stiffness"])))
@@ -308,6 +319,7 @@ def record(
         },
         target=np.asarray(target),
         episode=np.asarray(episode_ids),
+        windows={k: np.asarray(v) for k, v in in_window.items()},
         decision_steps=counts,
     )
 
@@ -316,29 +328,38 @@ def leak_audit(task: str, episodes: int, seed: int, **kwargs: Any) -> dict[str, 
     """The leak audit of ``task`` over ``episodes`` seeded touch-expert episodes.
 
     ``kwargs`` go to :func:`record` (``camera_hw``, ``history``, ...) except ``test_fraction``
-    and ``folds``, which go to :func:`ridge_probe`. Returns the held-out probe result of each
-    feature set (:data:`FEATURE_SETS`), the decision steps per episode and whether the issue's
-    criterion holds (``vision_state`` R^2 <= 0.3 and ``tactile`` R^2 >= 0.8).
+    and ``folds``, which go to :func:`ridge_probe`. Returns, per window (``contact``,
+    ``onset``), the held-out probe result of each feature set (:data:`FEATURE_SETS`) and
+    whether the issue's criterion holds there (``vision_state`` R^2 <= 0.3 and ``tactile``
+    R^2 >= 0.8), and the decision steps per episode.
     """
     probe_args = {k: kwargs.pop(k) for k in ("test_fraction", "folds") if k in kwargs}
     rec = record(task, episodes, seed, **kwargs)
-    probes = {
-        k: ridge_probe(
-            rec.features[k], rec.target, rec.episode, seed=seed, blocks=rec.blocks[k], **probe_args
-        )
-        for k in FEATURE_SETS
-    }
+    probes: dict[tuple[str, str], ProbeResult] = {}
+    for window, rows in rec.windows.items():
+        for k in FEATURE_SETS:
+            probes[window, k] = ridge_probe(
+                rec.features[k][rows],
+                rec.target[rows],
+                rec.episode[rows],
+                seed=seed,
+                blocks=rec.blocks[k],
+                **probe_args,
+            )
     return {
         "task": task,
         "episodes": episodes,
         "seed": seed,
         "target": "log stiffness",
-        "samples": int(len(rec.target)),
+        "samples": {w: int(rows.sum()) for w, rows in rec.windows.items()},
         "features": {k: int(v.shape[1]) for k, v in rec.features.items()},
         "decision_steps_per_episode": rec.decision_steps,
-        "probes": {k: p.as_dict() for k, p in probes.items()},
+        "probes": {w: {k: probes[w, k].as_dict() for k in FEATURE_SETS} for w in rec.windows},
         "criterion": {
-            f"vision_state r2 <= {MAX_BLIND_R2}": probes["vision_state"].r2 <= MAX_BLIND_R2,
-            f"tactile r2 >= {MIN_TACTILE_R2}": probes["tactile"].r2 >= MIN_TACTILE_R2,
+            w: {
+                f"vision_state r2 <= {MAX_BLIND_R2}": probes[w, "vision_state"].r2 <= MAX_BLIND_R2,
+                f"tactile r2 >= {MIN_TACTILE_R2}": probes[w, "tactile"].r2 >= MIN_TACTILE_R2,
+            }
+            for w in rec.windows
         },
     }
