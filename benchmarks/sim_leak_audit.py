@@ -5,7 +5,8 @@ background-subtracted DIGIT frames, and from the state history alone.
     PYTHONPATH=src python benchmarks/sim_leak_audit.py --task TouchSqueeze PressHold \
         --episodes 30 --out benchmarks/results/sim_leak_audit.json
 
-The issue's criterion (touch necessary): cameras + state R^2 <= 0.3 and tactile R^2 >= 0.8,
+The issue's criterion (touch necessary): cameras + state R^2 <= 0.3 (the best of the
+vision_state, state and vision probes) and tactile R^2 >= 0.8,
 checked in two windows of decision steps: ``contact`` (spread over the whole contact) and
 ``onset`` (its first ``--onset-steps`` steps, before the expert's force loop has settled).
 Episode ``i`` uses seed ``seed + i`` (default 10000: seeds the gates and tests never use).

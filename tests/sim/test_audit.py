@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tactile_zoo.sim.audit import FEATURE_SETS, leak_audit, ridge_probe
+from tactile_zoo.sim.audit import FEATURE_SETS, NON_TACTILE, leak_audit, ridge_probe
 from tactile_zoo.sim.baselines import make_clever_blind
 from tactile_zoo.sim.env import SimStation
 
@@ -68,6 +68,10 @@ def test_leak_audit_runs_end_to_end() -> None:
         assert set(probes) == set(FEATURE_SETS)
         assert all(np.isfinite(p["r2"]) for p in probes.values())
     assert all(n > 0 for n in result["decision_steps_per_episode"])
+    for window, probes in result["probes"].items():
+        # The blind side of the criterion is the best of the non-tactile probes.
+        best = max(probes[k]["r2"] for k in NON_TACTILE)
+        assert result["criterion"][window]["non-tactile r2 <= 0.3"] == (best <= 0.3)
     assert result["samples"] == {"contact": 12, "onset": 12}
 
 

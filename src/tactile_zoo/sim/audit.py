@@ -16,7 +16,9 @@ about lasts) from three feature sets:
 The probe is ridge regression on standardised features, its regularisation chosen by
 cross-validation on the training episodes; train and test are split by episode, never by
 step, since steps of one episode share the hidden value. The issue's criterion for a task where
-touch is necessary: ``vision_state`` R^2 <= 0.3 while ``tactile`` R^2 >= 0.8.
+touch is necessary: ``vision_state`` R^2 <= 0.3 while ``tactile`` R^2 >= 0.8; since the
+joint probe can miss a leak that one of its parts shows, the audit checks the best of the three
+non-tactile probes (:data:`NON_TACTILE`) against 0.3.
 """
 
 from __future__ import annotations
@@ -42,6 +44,10 @@ MIN_TACTILE_R2 = 0.8
 #: Ridge penalties tried by the cross-validation (on standardised features).
 ALPHAS = tuple(float(a) for a in np.logspace(-2, 6, 17))
 FEATURE_SETS = ("vision_state", "tactile", "state", "vision")
+#: The feature sets a touch-blind policy has. Each is a subset of ``vision_state``, so the best
+#: of their probes is a lower bound on what cameras + state carry: one ridge penalty over
+#: thousands of pixels and a hundred state values can miss what the state alone gives away.
+NON_TACTILE = ("vision_state", "state", "vision")
 
 
 @dataclass(frozen=True)
@@ -330,8 +336,8 @@ def leak_audit(task: str, episodes: int, seed: int, **kwargs: Any) -> dict[str, 
     ``kwargs`` go to :func:`record` (``camera_hw``, ``history``, ...) except ``test_fraction``
     and ``folds``, which go to :func:`ridge_probe`. Returns, per window (``contact``,
     ``onset``), the held-out probe result of each feature set (:data:`FEATURE_SETS`) and
-    whether the issue's criterion holds there (``vision_state`` R^2 <= 0.3 and ``tactile``
-    R^2 >= 0.8), and the decision steps per episode.
+    whether the issue's criterion holds there (the best :data:`NON_TACTILE` R^2 <= 0.3 and
+    ``tactile`` R^2 >= 0.8), and the decision steps per episode.
     """
     probe_args = {k: kwargs.pop(k) for k in ("test_fraction", "folds") if k in kwargs}
     rec = record(task, episodes, seed, **kwargs)
@@ -357,7 +363,9 @@ def leak_audit(task: str, episodes: int, seed: int, **kwargs: Any) -> dict[str, 
         "probes": {w: {k: probes[w, k].as_dict() for k in FEATURE_SETS} for w in rec.windows},
         "criterion": {
             w: {
-                f"vision_state r2 <= {MAX_BLIND_R2}": probes[w, "vision_state"].r2 <= MAX_BLIND_R2,
+                f"non-tactile r2 <= {MAX_BLIND_R2}": bool(
+                    max(probes[w, k].r2 for k in NON_TACTILE) <= MAX_BLIND_R2
+                ),
                 f"tactile r2 >= {MIN_TACTILE_R2}": probes[w, "tactile"].r2 >= MIN_TACTILE_R2,
             }
             for w in rec.windows
