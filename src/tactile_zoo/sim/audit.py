@@ -3,7 +3,7 @@
 Over recorded expert episodes (:func:`~tactile_zoo.sim.experts.make_expert` with touch, seeded)
 the audit fits a held-out linear probe of the task's hidden quantity (the log of
 ``task.params["stiffness"]``) at the task's decision steps (while the contact that the task is
-about lasts) from three feature sets:
+about lasts) from four feature sets:
 
 - ``vision_state``: downsampled pixels of every camera plus the last ``history`` states
   (7 joint positions + finger opening) and commands (7 joint targets + gripper opening), which
@@ -34,6 +34,7 @@ from ..constants import CAMERA_PREFIX, STATE_KEY, TACTILE_PREFIX
 from ..transforms import DEFAULT_NUM_BACKGROUND_FRAMES
 from ..transforms.steps import estimate_background
 from .env import SimStation
+from .experts import make_expert
 from .tasks import PressHold, Task, TouchSqueeze
 
 log = logging.getLogger(__name__)
@@ -232,9 +233,8 @@ def record(
     spaced decision steps of each (:func:`decision_step`), the ``contact`` window, and at its
     first ``onset_steps`` decision steps, the ``onset`` window (while the touch expert is still
     closing its force loop: once it regulates, the force, and so the frames, are the same at
-    every stiffness)."""
-    from .experts import make_expert
-
+    every stiffness). ``expert`` builds the episodes' action source from the station
+    (default: the task's touch expert)."""
     station = SimStation(task, seed=seed, camera_hw=camera_hw, tactile=True)
     if not isinstance(station.task, (TouchSqueeze, PressHold)):
         station.close()
