@@ -30,6 +30,7 @@ The fault-injection tests set :data:`write_point_hook`, called at every named wr
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import logging
@@ -37,7 +38,7 @@ import os
 import random
 import re
 import shutil
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, cast
 
@@ -131,6 +132,20 @@ class TrainingStateError(CheckpointFormatError):
 def _hit(point: str) -> None:
     if write_point_hook is not None:
         write_point_hook(point)
+
+
+@contextlib.contextmanager
+def _discarded_on_failure(tmp: Path, named: Path) -> Iterator[None]:
+    """Remove the unfinished folder ``tmp`` when the block fails; an operating-system failure
+    (a full disk ...) becomes a :class:`CheckpointWriteError` naming ``named``."""
+    try:
+        yield
+    except Exception as err:
+        shutil.rmtree(tmp, ignore_errors=True)
+        write_error = _os_error(err)
+        if write_error is None:
+            raise
+        raise CheckpointWriteError(named, write_error) from err
 
 
 def _os_error(err: BaseException) -> OSError | None:
@@ -362,7 +377,7 @@ def save_checkpoint(
     final = checkpoint_dir(output_dir, step)
     root = final.parent
     tmp = final.with_name(final.name + _TMP)
-    try:
+    with _discarded_on_failure(tmp, tmp):
         root.mkdir(parents=True, exist_ok=True)
         _recover(root)
         (tmp / CHECKPOINT_MODEL_DIR).mkdir(parents=True)
@@ -382,12 +397,6 @@ def save_checkpoint(
         _fsync_dir(tmp)
         _fsync_dir(root)
         _hit("synced")
-    except Exception as err:
-        shutil.rmtree(tmp, ignore_errors=True)
-        write_error = _os_error(err)
-        if write_error is None:
-            raise
-        raise CheckpointWriteError(tmp, write_error) from err
     try:
         if final.exists():
             # Another run of this step (resumed from an older checkpoint): the new one is
@@ -430,7 +439,7 @@ def write_export(export_dir: Path, export: Callable[[Path], None]) -> None:
     """
     tmp = export_dir.with_name(export_dir.name + _TMP)
     trash = export_dir.with_name(export_dir.name + _TRASH)
-    try:
+    with _discarded_on_failure(tmp, export_dir):
         shutil.rmtree(tmp, ignore_errors=True)
         shutil.rmtree(trash, ignore_errors=True)
         tmp.mkdir(parents=True)
@@ -443,12 +452,6 @@ def write_export(export_dir: Path, export: Callable[[Path], None]) -> None:
         os.replace(tmp, export_dir)
         _fsync_dir(export_dir.parent)
         _hit("export_renamed")
-    except Exception as err:
-        shutil.rmtree(tmp, ignore_errors=True)
-        write_error = _os_error(err)
-        if write_error is None:
-            raise
-        raise CheckpointWriteError(export_dir, write_error) from err
     shutil.rmtree(trash, ignore_errors=True)
 
 
