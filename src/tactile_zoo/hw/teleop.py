@@ -205,9 +205,7 @@ class BilateralTeleop:
         q_fol = self.follower.joint_positions()
         try:
             for arm, q in ((self.leader, q_lead), (self.follower, q_fol)):
-                problem = self.guard.state_problem(q)
-                if problem is not None:
-                    raise UnsafeCommand("unsafe measured state", f"{arm.name}: {problem}")
+                self.guard.require_state(q, arm.name)
             command = bilateral_law(
                 q_lead,
                 q_fol,

@@ -475,9 +475,7 @@ class _Take:
         check_observation(obs, spec)
         step_ages = stream_ages(obs, spec, now)
         state = obs[STATE_KEY]
-        problem = rec.guard.state_problem(state)
-        if problem is not None:
-            raise UnsafeCommand("unsafe measured state", problem)
+        rec.guard.require_state(state)
         try:
             wanted = rec.guard.action(_device("source()", source, obs), "source()")
         except InvalidActionError as err:

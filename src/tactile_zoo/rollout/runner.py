@@ -331,9 +331,7 @@ class PolicyRunner:
                 current = entry
                 try:
                     # A state that cannot be a reference holds before the policy sees it.
-                    problem = self.guard.state_problem(state)
-                    if problem is not None:
-                        raise UnsafeCommand("unsafe measured state", problem)
+                    self.guard.require_state(state)
                     raw = entry.raw_action = self.guard.action(
                         policy.select_action(obs), "policy.select_action"
                     )

@@ -198,6 +198,15 @@ class CommandGuard:
                 out.append(f"{self.names[j]} = {s[i]:.6g} (limits {self.low[j]} .. {self.high[j]})")
         return "outside the limits: " + ", ".join(out) if out else None
 
+    def require_state(self, state: Any, where: str = "") -> None:
+        """Raise :class:`UnsafeCommand` (``"unsafe measured state"``) when ``state`` cannot be a
+        reference (:meth:`state_problem`); ``where`` prefixes the detail (an arm's name)."""
+        problem = self.state_problem(state)
+        if problem is not None:
+            raise UnsafeCommand(
+                "unsafe measured state", f"{where}: {problem}" if where else problem
+            )
+
     def command(self, target: Any, state: Any, previous: np.ndarray | None = None) -> np.ndarray:
         """The safe command for ``target`` given this step's measured ``state`` and the
         ``previous`` command (``None`` at the first step): ``target`` clamped by 4-6.
@@ -207,9 +216,7 @@ class CommandGuard:
             UnsafeCommand: the station must hold (non-finite target, unusable state, a jump).
         """
         t = self.action(target)
-        problem = self.state_problem(state)
-        if problem is not None:
-            raise UnsafeCommand("unsafe measured state", problem)
+        self.require_state(state)
         if not np.isfinite(t).all():
             raise UnsafeCommand("non-finite action", str(t.tolist()))
         s = np.asarray(state, dtype=np.float64)
