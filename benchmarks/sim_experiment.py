@@ -115,6 +115,8 @@ def train(args: argparse.Namespace, name: str, demos: Path, work: Path) -> dict[
         checkpoint_every=0,
         seed=args.seed,
         resume=False,
+        lr_schedule=args.lr_schedule,
+        warmup_steps=args.warmup_steps,
     )
     start = time.perf_counter()
     result = fit(task, run)
@@ -254,6 +256,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--ensemble", type=float, default=None, help="temporal ensembling coefficient"
     )
+    parser.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant")
+    parser.add_argument("--warmup-steps", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
     args = parser.parse_args(argv)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -121,6 +122,33 @@ def test_interrupted_and_resumed_run_has_one_metrics_row_per_step(tmp_path: Path
     assert resumed.start_step == 2
     assert [r["step"] for r in _rows(tmp_path / "run")] == [1, 2, 3, 4, 5, 6]
     assert resumed.losses == _toy(tmp_path / "straight").losses[2:], "exact resume"
+
+
+def test_cosine_schedule_warms_up_decays_and_resumes_on_its_curve(tmp_path: Path) -> None:
+    class Crashing(ToyTask):
+        crash_at_step = 3
+
+    over = {"lr_schedule": "cosine", "warmup_steps": 2, "min_lr_ratio": 0.1}
+    straight = _toy(tmp_path / "straight", **over)
+    lrs = [r["lr"] for r in _rows(tmp_path / "straight")]
+    # Warm-up 0.025, 0.05; then a half cosine over the 4 remaining steps from 0.05 to 0.005.
+    cosine = [0.005 + 0.045 * 0.5 * (1 + math.cos(math.pi * k / 4)) for k in range(4)]
+    assert lrs == pytest.approx([0.025, 0.05, *cosine], rel=1e-6)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        _toy(tmp_path / "run", task=Crashing, **over)
+    resumed = _toy(tmp_path / "run", **over)
+    assert [r["lr"] for r in _rows(tmp_path / "run")] == pytest.approx(lrs, rel=1e-6)
+    assert resumed.losses == straight.losses[2:], "the resumed run follows the same curve"
+    _toy(tmp_path / "constant")
+    assert [r["lr"] for r in _rows(tmp_path / "constant")] == pytest.approx([0.05] * 6)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"), [("lr_schedule", "linear"), ("min_lr_ratio", 1.5), ("warmup_steps", -1)]
+)
+def test_schedule_settings_are_checked(field: str, value: Any) -> None:
+    with pytest.raises(ValueError, match=f"RunConfig.{field}"):
+        RunConfig(output_dir="out", **{field: value})
 
 
 def test_non_finite_loss_stops_naming_the_step(tmp_path: Path) -> None:

@@ -25,6 +25,7 @@ typed on the command line, stay relative to the working directory.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, TypeVar
@@ -33,6 +34,7 @@ from ..config_files import ConfigError, field_names, output_path, parse_config
 from ..validation import unknown_field_error
 
 AmpMode = Literal["auto", "off", "bf16", "fp16"]
+LrSchedule = Literal["constant", "cosine"]
 ConfigT = TypeVar("ConfigT")
 
 
@@ -79,6 +81,13 @@ class RunConfig:
         loggers: Extra metric sinks besides ``metrics.jsonl`` and ``logging``: ``"tensorboard"``
             (extra ``tactile-zoo[tensorboard]``) and/or ``"wandb"`` (extra ``tactile-zoo[wandb]``).
         wandb_project: Weights & Biases project name (with ``"wandb"`` in ``loggers``).
+        lr_schedule: ``"constant"`` (every group at its learning rate throughout) or
+            ``"cosine"`` (each group's rate falls along a half cosine from its own value at the
+            end of warm-up to ``min_lr_ratio`` times it at ``steps``). A function of the step
+            alone, so a resumed run continues the same curve (one resumed with more ``steps``
+            stretches the rest of it).
+        warmup_steps: Steps of linear warm-up from 0 to each group's rate (any schedule).
+        min_lr_ratio: Final rate of the cosine schedule, as a fraction of each group's rate.
     """
 
     output_dir: str = field(metadata=output_path("dir"))
@@ -100,6 +109,9 @@ class RunConfig:
     resume: bool | str = True
     loggers: list[str] = field(default_factory=list)
     wandb_project: str | None = None
+    lr_schedule: LrSchedule = "constant"
+    warmup_steps: int = 0
+    min_lr_ratio: float = 0.0
 
     #: Fields that may differ between a run and its resumption (they do not change the result).
     RESUMABLE = (
@@ -119,6 +131,19 @@ class RunConfig:
         "wandb_project",
     )
 
+    def lr_factor(self, step: int) -> float:
+        """Each parameter group's rate at optimiser step ``step`` (0-based), as a fraction of
+        its configured rate (:attr:`lr_schedule`, :attr:`warmup_steps`)."""
+        if step < self.warmup_steps:
+            return (step + 1) / self.warmup_steps
+        if self.lr_schedule == "constant":
+            return 1.0
+        span = max(1, self.steps - self.warmup_steps)
+        progress = min(1.0, (step - self.warmup_steps) / span)
+        return self.min_lr_ratio + (1 - self.min_lr_ratio) * 0.5 * (
+            1 + math.cos(math.pi * progress)
+        )
+
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "grad_accum", "log_every", "keep_checkpoints"):
             value = getattr(self, name)
@@ -126,7 +151,7 @@ class RunConfig:
                 continue
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
                 raise ValueError(f"RunConfig.{name} must be a positive int, got {value!r}")
-        for name in ("checkpoint_every", "val_every", "num_workers"):
+        for name in ("checkpoint_every", "val_every", "num_workers", "warmup_steps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"RunConfig.{name} must be an int >= 0, got {value!r}")
@@ -137,6 +162,12 @@ class RunConfig:
                 raise ValueError(
                     f"RunConfig.{name} must be true or false, got {getattr(self, name)!r}"
                 )
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError(
+                f"RunConfig.lr_schedule must be constant or cosine, got {self.lr_schedule!r}"
+            )
+        if not 0.0 <= self.min_lr_ratio <= 1.0:
+            raise ValueError(f"RunConfig.min_lr_ratio must be in [0, 1], got {self.min_lr_ratio}")
         if self.grad_clip is not None and self.grad_clip < 0:
             raise ValueError(f"RunConfig.grad_clip must be >= 0 or None, got {self.grad_clip}")
         unknown = sorted(set(self.loggers) - {"tensorboard", "wandb"})

@@ -310,6 +310,9 @@ class _Run:
             to_channels_last(task)
         folded = while_training.enter_context(folded_frozen_batchnorm(task, run.fold_frozen_bn))
         self.optimizer = build_adamw(task.param_groups(), **task.optimizer_defaults())
+        # The schedule scales each group's own rate (ACT's backbone and head rates differ).
+        for group in self.optimizer.param_groups:
+            group.setdefault("initial_lr", group["lr"])
         self.params = [p for g in self.optimizer.param_groups for p in g["params"]]
         self.amp_dtype, needs_scaler = resolve_amp(run.amp, ctx.device)
         self.scaler = torch.amp.GradScaler(ctx.device.type, enabled=needs_scaler)
@@ -442,6 +445,9 @@ class _Run:
         metrics row (mean loss and logs, gradient norm, learning rate)."""
         task, run, ctx, model = self.task, self.run, self.ctx, self.model
         task.begin_step(step)
+        factor = run.lr_factor(step)
+        for group in self.optimizer.param_groups:
+            group["lr"] = group.setdefault("initial_lr", group["lr"]) * factor
         self.optimizer.zero_grad(set_to_none=True)
         autocast = (
             torch.autocast(ctx.device.type, dtype=self.amp_dtype)
