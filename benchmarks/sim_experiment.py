@@ -140,6 +140,8 @@ def evaluate(args: argparse.Namespace, export: str) -> dict[str, Any]:
     from tactile_zoo.stats import stage_table
 
     policy = ACTPolicy.from_pretrained(export)
+    if args.eval_ensemble is not None:  # how chunks are executed, not what is predicted
+        policy.set_execution(ensemble=args.eval_ensemble)
 
     station = SimStation(
         build_task(args),
@@ -222,7 +224,7 @@ def svg_plot(report: dict[str, Any], stages: tuple[str, ...]) -> str:
     return "\n".join(parts) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
+def make_parser() -> argparse.ArgumentParser:
     from tactile_zoo.sim.options import add_task_option_argument
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -258,8 +260,25 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant")
     parser.add_argument("--warmup-steps", type=int, default=0)
+    parser.add_argument(
+        "--eval-ensemble",
+        type=float,
+        default=None,
+        metavar="COEFF",
+        help="evaluate with temporal ensembling at this coefficient (the paper's insertion: 0.1)",
+    )
+    parser.add_argument(
+        "--reuse-models",
+        action="store_true",
+        help="evaluate the policies already trained in --work (their export/) instead of training",
+    )
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = make_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     import torch
@@ -287,11 +306,15 @@ def main(argv: list[str] | None = None) -> int:
         report["demos"] = record_demos(args, demos)
     sys.stderr.write(f"demos: {report['demos']}\n")
     for name in args.models:
-        entry = train(args, name, demos, args.work)
+        export = args.work / name / "export"
+        if args.reuse_models and (export / "config.json").is_file():
+            entry = {"export": str(export), "reused": True}
+        else:
+            entry = train(args, name, demos, args.work)
         entry["eval"] = evaluate(args, entry["export"])
         report["models"][name] = entry
         rates = {s: round(r["rate"], 2) for s, r in entry["eval"]["stages"].items()}
-        sys.stderr.write(f"{name}: trained {entry['train_seconds']} s, stages {rates}\n")
+        sys.stderr.write(f"{name}: trained {entry.get('train_seconds')} s, stages {rates}\n")
         if args.out is not None:  # after each model, so a cut-short run keeps what it has
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps(report, indent=1) + "\n")

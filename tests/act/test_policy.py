@@ -347,6 +347,14 @@ def test_set_execution_switches_a_loaded_policy_to_chunked_execution() -> None:
     assert torch.equal(actions[2], policy.predict_action_chunk(observations[2])[:, 0])
     policy.set_execution(ensemble=True)
     assert policy.config.n_action_steps == 1 and policy.ensembler is not None
+    assert policy.ensembler.coeff == pytest.approx(0.01), "the default: it had none"
+    with pytest.raises(ValueError, match="n_action_steps must be 1"):
+        policy.set_execution(n_action_steps=3, ensemble=0.1)
+    policy.set_execution(ensemble=0.1)
+    assert policy.config.temporal_ensemble_coeff == pytest.approx(0.1)
+    assert policy.config.n_action_steps == 1 and policy.ensembler.coeff == pytest.approx(0.1)
+    with pytest.raises(ValueError, match="coefficient must be >= 0"):
+        policy.set_execution(ensemble=-0.5)
     with pytest.raises(ValueError, match="n_action_steps"):
         policy.set_execution(n_action_steps=CHUNK + 1)
     with pytest.raises(ValueError, match="n_action_steps must be 1"):

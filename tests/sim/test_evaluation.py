@@ -121,3 +121,13 @@ def test_the_video_background_is_the_blank_observation_of_the_episode() -> None:
     station.close()
     assert len(buffer.blanks) == 1 and len(buffer.steps) == 3
     np.testing.assert_array_equal(buffer.blanks[0]["left"], buffer.steps[0]["tactile"]["left"])
+
+
+def test_eval_ensembles_with_the_given_coefficient(policy_dir, tmp_path, capsys) -> None:
+    result = tmp_path / "eval.json"
+    args = _eval_args(policy_dir, result, 1, "--max-steps", "3", "--ensemble", "0.1")
+    assert main(args) == 0
+    assert json.loads(result.read_text())["settings"]["ensemble"] == pytest.approx(0.1)
+    with pytest.raises(SystemExit):  # argparse: not both
+        main(_eval_args(policy_dir, tmp_path / "x.json", 1, "--ensemble", "0.1", "--no-ensemble"))
+    assert "not allowed with" in capsys.readouterr().err

@@ -167,14 +167,14 @@ class ACTPolicy(FastPathMixin, PretrainedMixin, ACT, saved_as=(KIND, "act")):
         return action
 
     def set_execution(
-        self, *, n_action_steps: int | None = None, ensemble: bool | None = None
+        self, *, n_action_steps: int | None = None, ensemble: bool | float | None = None
     ) -> None:
         """Change how predicted chunks are executed (not what is predicted), e.g. for a faster
         evaluation: ``n_action_steps=K`` runs a forward every ``K`` steps and executes the
         chunk's first ``K`` actions (ensembling off); ``ensemble=False`` turns temporal
         ensembling off (a forward every ``n_action_steps`` steps), ``ensemble=True`` turns it
-        on (the current coefficient, else the default 0.01; ``n_action_steps`` must then be 1).
-        Starts a new episode's queue. ``None`` keeps a setting.
+        on (the current coefficient, else the default 0.01; ``n_action_steps`` must then be 1),
+        ``ensemble=0.1`` on with that coefficient. Starts a new episode's queue. ``None`` keeps a setting.
 
         Raises:
             ValueError: the combination is invalid for :class:`ACTConfig` (``K`` beyond the

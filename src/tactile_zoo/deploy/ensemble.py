@@ -11,14 +11,23 @@ def execution_settings(
     n_action_steps: int,
     *,
     new_steps: int | None,
-    ensemble: bool | None,
+    ensemble: bool | float | None,
     default_coeff: float | None,
 ) -> tuple[float | None, int]:
     """``set_execution``'s rule, of the PyTorch and the exported policy alike: the ensembling
     coefficient and actions per forward after ``new_steps`` / ``ensemble`` (``None`` keeps a
     setting) from the current ``coeff`` / ``n_action_steps``. ``new_steps`` other than 1 turns
     ensembling off unless ``ensemble`` is given; ``ensemble=True`` keeps the current coefficient
-    (``default_coeff`` when there is none) and, without ``new_steps``, one action per forward."""
+    (``default_coeff`` when there is none) and, without ``new_steps``, one action per forward; a
+    number turns it on with that coefficient (the paper's 0.1 for insertion, 0.01 elsewhere).
+
+    Raises:
+        ValueError: a coefficient below 0.
+    """
+    if not isinstance(ensemble, bool) and ensemble is not None:
+        if not float(ensemble) >= 0:
+            raise ValueError(f"the ensembling coefficient must be >= 0, got {ensemble}")
+        return float(ensemble), 1 if new_steps is None else int(new_steps)
     if ensemble is False or (ensemble is None and new_steps not in (None, 1)):
         coeff = None
     elif ensemble is True and coeff is None:

@@ -252,12 +252,13 @@ class ExportedPolicy:
         return action
 
     def set_execution(
-        self, *, n_action_steps: int | None = None, ensemble: bool | None = None
+        self, *, n_action_steps: int | None = None, ensemble: bool | float | None = None
     ) -> None:
         """Change how chunks are executed, as :meth:`tactile_zoo.act.ACTPolicy.set_execution`:
         ``n_action_steps=K`` a forward every ``K`` steps, its first ``K`` actions (ensembling
         off); ``ensemble=False`` ensembling off; ``ensemble=True`` on (the current
-        coefficient, else 0.01; one action per forward). ``None`` keeps a setting; starts a new
+        coefficient, else 0.01; one action per forward); a number: on with that coefficient.
+        ``None`` keeps a setting; starts a new
         episode's queue. The rule is :func:`.ensemble.execution_settings`, the PyTorch policy's.
 
         Raises:

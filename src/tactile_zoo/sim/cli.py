@@ -127,10 +127,9 @@ def cmd_eval(args: argparse.Namespace, write: Callable[[str], None]) -> int:
         check_output_path(args.video, "--video", "dir")
     ood = parse_ood(args.ood)
     policy = load_policy(args.policy)  # a saved ACTPolicy or an exported package
-    if args.n_action_steps is not None or args.no_ensemble:
-        policy.set_execution(
-            n_action_steps=args.n_action_steps, ensemble=False if args.no_ensemble else None
-        )
+    ensemble = False if args.no_ensemble else args.ensemble
+    if args.n_action_steps is not None or ensemble is not None:
+        policy.set_execution(n_action_steps=args.n_action_steps, ensemble=ensemble)
     cameras = tuple(getattr(policy, "cameras", ()))
     station = SimStation(
         _task(args),
@@ -151,7 +150,7 @@ def cmd_eval(args: argparse.Namespace, write: Callable[[str], None]) -> int:
         fidelity=args.fidelity,
         ood=ood,
         n_action_steps=args.n_action_steps,
-        ensemble=False if args.no_ensemble else None,
+        ensemble=ensemble,
         task_options=parse_task_options(args.task_option),
     )
 
@@ -311,10 +310,19 @@ def add_parser(command: Callable[[str, str], argparse.ArgumentParser]) -> None:
         metavar="K",
         help="chunked execution: a forward every K steps, its first K actions (no ensembling)",
     )
-    ev.add_argument(
+    execution = ev.add_mutually_exclusive_group()
+    execution.add_argument(
         "--no-ensemble",
         action="store_true",
         help="turn temporal ensembling off (a forward every n_action_steps steps)",
+    )
+    execution.add_argument(
+        "--ensemble",
+        type=float,
+        default=None,
+        metavar="COEFF",
+        help="temporal ensembling with this coefficient, a forward every step (the paper: 0.1 "
+        "for insertion, 0.01 elsewhere)",
     )
     ev.add_argument(
         "--ood",

@@ -47,7 +47,8 @@ class EvalSettings:
         seed: Seeds the episode sequence. ``steps``: control steps per episode.
         camera_hw: Camera frame size. ``fidelity``: the rendering fidelity.
         ood: The out-of-distribution conditions (:data:`tactile_zoo.sim.ood.OOD_CONDITIONS`).
-        n_action_steps, ensemble: Chunk execution overrides (``None``: the policy's own).
+        n_action_steps, ensemble: Chunk execution overrides (``None``: the policy's own; a
+            number is an ensembling coefficient).
         task_options: The task's settings other than its defaults (``--task-option``).
     """
 
@@ -59,7 +60,7 @@ class EvalSettings:
     fidelity: str = "fast"
     ood: tuple[str, ...] = ()
     n_action_steps: int | None = None
-    ensemble: bool | None = None
+    ensemble: bool | float | None = None
     task_options: dict[str, Any] = field(default_factory=dict)
 
     def as_json(self) -> dict[str, Any]:
