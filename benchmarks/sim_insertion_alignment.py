@@ -42,7 +42,9 @@ class _EntryProbe:
             self.dx = float(st.data.xpos[t._plug_body][0] - t.socket_xy(st.scene)[0])
 
 
-def entry_offsets(policy: str, episodes: int, seed: int, options: dict, camera_hw) -> dict:
+def entry_offsets(
+    policy: str, episodes: int, seed: int, options: dict, camera_hw, ensemble: float | None = None
+) -> dict:
     import numpy as np
 
     from tactile_zoo.act import ACTPolicy
@@ -59,6 +61,8 @@ def entry_offsets(policy: str, episodes: int, seed: int, options: dict, camera_h
         act = make_expert(station, touch=policy == "touch_expert")
     else:
         act = ACTPolicy.from_pretrained(policy)
+        if ensemble is not None:
+            act.set_execution(ensemble=ensemble)
         station = SimStation(
             task,
             seed=seed,
@@ -107,20 +111,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=10_000)
     parser.add_argument("--camera-hw", type=int, nargs=2, default=(48, 64))
+    parser.add_argument(
+        "--ensemble", type=float, default=None, help="learned policies: ensembling coefficient"
+    )
     parser.add_argument("--out", type=Path, default=None)
     add_task_option_argument(parser)
     args = parser.parse_args(argv)
     options = parse_task_options(args.task_option)
     report = []
     for policy in args.policies:
-        row = entry_offsets(policy, args.episodes, args.seed, options, tuple(args.camera_hw))
+        row = entry_offsets(
+            policy, args.episodes, args.seed, options, tuple(args.camera_hw), args.ensemble
+        )
         report.append(row)
         sys.stdout.write(
             f"{policy}: slope {row['slope']:.3f}, intercept {row['intercept_mm']:.3f} mm, "
             f"residual {row['residual_std_mm']:.3f} mm, inserted {row['inserted']}/{row['episodes']}\n"
         )
     if args.out is not None:
-        settings = {"episodes": args.episodes, "seed": args.seed, "task_options": options}
+        settings = {
+            "episodes": args.episodes,
+            "seed": args.seed,
+            "task_options": options,
+            "ensemble": args.ensemble,
+        }
         args.out.write_text(json.dumps({"settings": settings, "policies": report}, indent=1))
     return 0
 

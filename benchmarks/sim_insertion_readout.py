@@ -14,6 +14,8 @@ estimate of the offset (:class:`~tactile_zoo.sim.experts.InsertExpert`: the impr
   the expert's actions at the chunk's last frame, across held-out episodes, on the joint whose
   target varies most across them (the correction): slope 1 follows the expert, 0 ignores
   the offset. ``corr`` is their correlation.
+- **Where is the policy's error?** Its mean error over the chunk (in action stds) against the
+  recorded actions, per start frame, over ``--error-episodes`` held-out demos.
 
     PYTHONPATH=src python benchmarks/sim_insertion_readout.py --train run/demos \
         --heldout run/heldout --policy run/resnet18_concat/export --out readout.json
@@ -153,6 +155,30 @@ def open_loop(policy: Any, inputs: list[dict], paths: list[Path], frame: int) ->
     }
 
 
+def error_by_frame(policy: Any, paths: list[Path], background: int, every: int = 10) -> dict:
+    """Mean |predicted - recorded| absolute chunk, in action stds, per start frame (the demos'
+    frames ``every`` apart from the first after the idle start): where the policy's error is."""
+    import h5py
+    import numpy as np
+    import torch
+
+    with h5py.File(paths[0], "r") as f:
+        n = int(f.attrs["num_frames"])
+    out = {}
+    std = policy.action_std.reshape(-1)
+    k = policy.config.chunk_size
+    for frame in range(50, n - 1, every):
+        errs = []
+        for batch, path in zip(model_inputs(policy, paths, frame, background), paths, strict=True):
+            with torch.inference_mode():
+                pred = policy.predict_action_chunk(batch)[0]
+            with h5py.File(path, "r") as f:
+                rec = torch.from_numpy(np.asarray(f["action"][frame : frame + k], np.float32))
+            errs.append(((pred[: len(rec)] - rec).abs() / std).mean().item())
+        out[frame] = round(float(np.mean(errs)), 3)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--train", type=Path, required=True, help="episodes the probe fits on")
@@ -166,6 +192,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--label-frame", type=int, default=100, help="frame of the offset label")
     parser.add_argument("--max-train", type=int, default=60)
     parser.add_argument("--background", type=int, default=10)
+    parser.add_argument(
+        "--error-episodes", type=int, default=6, help="held-out demos of the error map (0: none)"
+    )
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
     import torch
@@ -193,6 +222,10 @@ def main(argv: list[str] | None = None) -> int:
         tr_in = model_inputs(policy, train, args.frame, args.background)
         te_in = model_inputs(policy, test, args.frame, args.background)
         row: dict[str, Any] = {"open_loop": open_loop(policy, te_in, test, args.frame)}
+        if args.error_episodes:
+            row["error_by_frame"] = error_by_frame(
+                policy, test[: args.error_episodes], args.background
+            )
         enc = policy.obs_encoder.tactile_encoder
         if enc is not None:
             sensors = tuple(policy.tactile_sensors)
