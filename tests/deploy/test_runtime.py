@@ -67,7 +67,9 @@ def test_a_folder_that_is_no_package_is_named(tmp_path: Path) -> None:
 
 
 @pytest.mark.usefixtures("one_thread")
-@pytest.mark.parametrize("change", [{"n_action_steps": 3}, {"ensemble": False}, {"ensemble": True}])
+@pytest.mark.parametrize(
+    "change", [{"n_action_steps": 3}, {"ensemble": False}, {"ensemble": True}, {"ensemble": 0.1}]
+)
 def test_set_execution_runs_chunks_as_the_pytorch_policy_does(
     tmp_path: Path, change: dict[str, object]
 ) -> None:
@@ -116,6 +118,8 @@ def test_a_sequence_of_execution_changes_leaves_both_policies_alike(tmp_path: Pa
         {"n_action_steps": 1},
         {"n_action_steps": 4},
         {"ensemble": True},
+        {"ensemble": 0.1},
+        {"n_action_steps": 2},
     ]
     for change in changes:
         policy.set_execution(**change)
