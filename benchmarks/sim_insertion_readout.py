@@ -38,54 +38,29 @@ def expert_offsets(paths: list[Path], frame: int, background: int) -> Any:
     import h5py
     import numpy as np
 
-    from tactile_zoo.constants import H5_TACTILE_GROUP, TACTILE_PREFIX
-    from tactile_zoo.sim.experts import InsertExpert, imprint_centroid
+    from tactile_zoo.constants import H5_TACTILE_GROUP
+    from tactile_zoo.sim.experts import IMPRINT_SIGNS, InsertExpert, imprint_shift
 
     out = []
     for path in paths:
         with h5py.File(path, "r") as f:
-            shifts = []
-            for sensor, sign in InsertExpert.SIGNS.items():
-                frames = f[f"{H5_TACTILE_GROUP}/{sensor}"]
-                blank = frames[:background].astype(np.float32).mean(axis=0)
-                change = np.abs(frames[frame].astype(np.float32) - blank).mean(axis=-1)
-                c = imprint_centroid(change)
-                if c is None:
-                    raise ValueError(f"{path}: no imprint on {TACTILE_PREFIX}{sensor} at {frame}")
-                shifts.append(sign * (c - (change.shape[1] - 1) / 2))
-        out.append(float(np.mean(shifts)) * InsertExpert.GAIN * 1e3)
+            stacks = {s: f[f"{H5_TACTILE_GROUP}/{s}"] for s in IMPRINT_SIGNS}
+            blank = {s: v[:background].astype(np.float32).mean(axis=0) for s, v in stacks.items()}
+            shift = imprint_shift({s: v[frame] for s, v in stacks.items()}, blank)
+        if shift is None:
+            raise ValueError(f"{path}: a gel shows no imprint at frame {frame}")
+        out.append(shift * InsertExpert.GAIN * 1e3)
     return np.asarray(out)
 
 
-def model_inputs(policy: Any, paths: list[Path], frame: int, background: int) -> list[dict]:
-    """Each episode's frame ``frame`` as the policy's training dataset serves it (batch of 1)."""
-    import functools
-
-    import h5py
+def model_inputs(ds: Any, frame: int) -> list[dict]:
+    """Each episode's frame ``frame`` of the policy's dataset (see ``policy_dataset``), batch
+    of 1."""
     import torch
 
-    from tactile_zoo.data import EpisodeDataset
-    from tactile_zoo.transforms import for_encoder
-
-    enc = policy.obs_encoder.tactile_encoder
-    ds = EpisodeDataset(
-        list(paths),
-        chunk_size=policy.config.chunk_size,
-        cameras=list(policy.cameras),
-        tactile_sensors=list(policy.tactile_sensors) or None,
-        action_mode=policy.config.action_mode,
-        delta_dims=policy.config.delta_dims,
-        tactile_transform=None
-        if enc is None
-        else functools.partial(for_encoder, enc, num_background_frames=background),
-    )
-    starts = [0]
-    for path in paths[:-1]:
-        with h5py.File(path, "r") as f:
-            starts.append(starts[-1] + int(f.attrs["num_frames"]))
     return [
-        {k: v[None] if isinstance(v, torch.Tensor) else v for k, v in ds[s + frame].items()}
-        for s in starts
+        {k: v[None] if isinstance(v, torch.Tensor) else v for k, v in ds[e, frame].items()}
+        for e in range(ds.num_episodes)
     ]
 
 
@@ -155,25 +130,26 @@ def open_loop(policy: Any, inputs: list[dict], paths: list[Path], frame: int) ->
     }
 
 
-def error_by_frame(policy: Any, paths: list[Path], background: int, every: int = 10) -> dict:
+def error_by_frame(policy: Any, ds: Any, every: int = 10) -> dict:
     """Mean |predicted - recorded| absolute chunk, in action stds, per start frame (the demos'
     frames ``every`` apart from the first after the idle start): where the policy's error is."""
     import h5py
     import numpy as np
     import torch
 
-    with h5py.File(paths[0], "r") as f:
-        n = int(f.attrs["num_frames"])
     out = {}
     std = policy.action_std.reshape(-1)
     k = policy.config.chunk_size
-    for frame in range(50, n - 1, every):
+    recorded = []
+    for path in ds.paths:
+        with h5py.File(path, "r") as f:
+            recorded.append(torch.from_numpy(np.asarray(f["action"][:], np.float32)))
+    for frame in range(50, int(ds.episode_lengths.min()) - 1, every):
         errs = []
-        for batch, path in zip(model_inputs(policy, paths, frame, background), paths, strict=True):
+        for batch, rec in zip(model_inputs(ds, frame), recorded, strict=True):
             with torch.inference_mode():
                 pred = policy.predict_action_chunk(batch)[0]
-            with h5py.File(path, "r") as f:
-                rec = torch.from_numpy(np.asarray(f["action"][frame : frame + k], np.float32))
+            rec = rec[frame : frame + k]
             errs.append(((pred[: len(rec)] - rec).abs() / std).mean().item())
         out[frame] = round(float(np.mean(errs)), 3)
     return out
@@ -191,7 +167,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--label-frame", type=int, default=100, help="frame of the offset label")
     parser.add_argument("--max-train", type=int, default=60)
-    parser.add_argument("--background", type=int, default=10)
+    parser.add_argument(
+        "--background", type=int, default=10, help="blank frames of the expert's offset labels"
+    )
     parser.add_argument(
         "--error-episodes", type=int, default=6, help="held-out demos of the error map (0: none)"
     )
@@ -202,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     from tactile_zoo.act import ACTPolicy
     from tactile_zoo.data import list_episodes
     from tactile_zoo.encoders.resnet import TimmCNNConfig, TimmCNNEncoder
+    from tactile_zoo.training.act import policy_dataset
 
     torch.manual_seed(0)
     train = list_episodes(args.train)[: args.max_train]
@@ -219,12 +198,12 @@ def main(argv: list[str] | None = None) -> int:
     random_done = False
     for folder in args.policy:
         policy = ACTPolicy.from_pretrained(folder).eval()
-        tr_in = model_inputs(policy, train, args.frame, args.background)
-        te_in = model_inputs(policy, test, args.frame, args.background)
+        tr_in = model_inputs(policy_dataset(policy, train), args.frame)
+        te_in = model_inputs(policy_dataset(policy, test), args.frame)
         row: dict[str, Any] = {"open_loop": open_loop(policy, te_in, test, args.frame)}
         if args.error_episodes:
             row["error_by_frame"] = error_by_frame(
-                policy, test[: args.error_episodes], args.background
+                policy, policy_dataset(policy, test[: args.error_episodes])
             )
         enc = policy.obs_encoder.tactile_encoder
         if enc is not None:

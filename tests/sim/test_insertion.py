@@ -12,7 +12,7 @@ from tactile_zoo.constants import STATE_KEY, TACTILE_PREFIX
 from tactile_zoo.sim.audit import leak_audit
 from tactile_zoo.sim.baselines import InsertSearcher, make_clever_blind
 from tactile_zoo.sim.env import SimStation
-from tactile_zoo.sim.experts import InsertExpert, imprint_centroid, make_expert
+from tactile_zoo.sim.experts import InsertExpert, imprint_centroid, imprint_shift, make_expert
 from tactile_zoo.sim.insertion import Insertion
 from tactile_zoo.sim.tasks import GRIP_STEPS, SIM_TASKS, STAGES
 from tactile_zoo.transforms import DEFAULT_NUM_BACKGROUND_FRAMES
@@ -102,6 +102,18 @@ def test_imprint_centroid() -> None:
     assert imprint_centroid(change) == pytest.approx(6.5)
     change[:, 0] = 5.0  # below the noise threshold: ignored
     assert imprint_centroid(change) == pytest.approx(6.5)
+
+
+def test_imprint_shift_mirrors_the_right_gel_and_needs_both() -> None:
+    blank = {s: np.full((8, 11, 3), 20.0, np.float32) for s in ("left", "right")}
+    left, right = blank["left"].copy(), blank["right"].copy()
+    left[:, 7] += 60.0  # 2 columns right of the centre (5) on the left gel ...
+    right[:, 3] += 60.0  # ... and 2 left of it on the mirrored right one: the same shift
+    assert imprint_shift({"left": left, "right": right}, blank) == pytest.approx(2.0)
+    right[:, 3] -= 60.0
+    right[:, 8] += 60.0  # the gels disagree (+2, -3): their mean
+    assert imprint_shift({"left": left, "right": right}, blank) == pytest.approx(-0.5)
+    assert imprint_shift({"left": left, "right": blank["right"]}, blank) is None
 
 
 @pytest.mark.slow

@@ -375,3 +375,29 @@ def test_policy_carries_the_datasets_preprocessing_and_action_mode(episodes: Pat
     assert policy.preprocessor.config.num_background_frames == NUM_BG
     assert policy.preprocessor.config.tactile_color_order == "BGR"
     assert policy.obs_encoder.vision_backbone == "resnet10t"
+
+
+def test_policy_dataset_serves_the_policy_its_training_batches(episodes: Path) -> None:
+    from tactile_zoo.data.hdf5 import list_episodes
+    from tactile_zoo.training.act import make_policy, policy_dataset
+
+    config = ACTTaskConfig(
+        dataset=str(episodes),
+        observation=ObservationConfig(
+            encoder="resnet18", encoder_kwargs={"img_size": [32, 32]}, vision_backbone="resnet10t"
+        ),
+        vision_pretrained=False,
+        num_background_frames=NUM_BG,
+        policy={**TINY_POLICY, "action_mode": "delta"},
+    )
+    paths = list_episodes(episodes)
+    policy, train_ds, _ = make_policy(config, paths[:2])
+    # Rebuilt from the policy alone (as after from_pretrained): the same tensors, background
+    # frame count and action mode included.
+    again = policy_dataset(policy, paths[:2])
+    assert again.num_background_frames == NUM_BG and again.action_mode == "delta"
+    for index in (0, len(train_ds) // 2, len(train_ds) - 1):
+        a, b = train_ds[index], again[index]
+        assert a.keys() == b.keys()
+        for key in a:
+            torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)

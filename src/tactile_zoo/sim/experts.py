@@ -13,7 +13,7 @@ simulator (what a camera shows). What it may not see is the hidden stiffness:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -353,6 +353,27 @@ def imprint_centroid(change: np.ndarray, threshold: float = 8.0) -> float | None
     return float((cols * np.arange(len(cols))).sum() / total)
 
 
+#: Which way each gel's columns run along world x (the right finger is mirrored).
+IMPRINT_SIGNS = {"left": 1.0, "right": -1.0}
+
+
+def imprint_shift(
+    frames: Mapping[str, np.ndarray], background: Mapping[str, np.ndarray]
+) -> float | None:
+    """Mean signed column shift (pixels, along world x) of the imprints' centroids from the
+    frames' centre, over the sensors in ``frames`` (``(H, W, 3)`` each, keyed by sensor name
+    as in :data:`IMPRINT_SIGNS`) against their blank ``background``; ``None`` unless every
+    sensor shows an imprint."""
+    shifts = []
+    for sensor, frame in frames.items():
+        change = np.abs(np.asarray(frame, np.float32) - background[sensor]).mean(axis=-1)
+        c = imprint_centroid(change)
+        if c is None:
+            return None
+        shifts.append(IMPRINT_SIGNS[sensor] * (c - (change.shape[1] - 1) / 2))
+    return float(np.mean(shifts)) if shifts else None
+
+
 class InsertExpert(_Expert):
     """Grip, carry over the socket, correct for the plug's offset, insert, release, retreat.
 
@@ -365,8 +386,6 @@ class InsertExpert(_Expert):
     #: 0.05 mm); the gel's 15 mm over 240 columns alone would give 1/16000 (the imprint's
     #: blur and lip pull the centroid towards the middle).
     GAIN = 1.0 / 14660.0
-    #: Which way each gel's columns run along world x (the right finger is mirrored).
-    SIGNS = {"left": 1.0, "right": -1.0}
     #: Frames the estimate averages (the newest ones: the plug can creep in the grasp).
     AVERAGE = 6
 
@@ -413,14 +432,9 @@ class InsertExpert(_Expert):
             return
         if self._phase not in ("grip", "start", "carry", "hover", "align"):
             return
-        shifts = []
-        for s, f in frames.items():
-            change = np.abs(np.asarray(f, np.float32) - self._background[s]).mean(axis=-1)
-            c = imprint_centroid(change)
-            if c is not None:
-                shifts.append(self.SIGNS[s] * (c - (change.shape[1] - 1) / 2))
-        if len(shifts) == len(frames):
-            self.shift = float(np.mean(shifts))
+        shift = imprint_shift(frames, self._background)
+        if shift is not None:
+            self.shift = shift
             self._estimates = [*self._estimates[1 - self.AVERAGE :], self.shift * self.GAIN]
             self.estimate = float(np.mean(self._estimates))
 

@@ -65,6 +65,49 @@ def split_episodes(
     return [p for i, p in enumerate(paths) if i not in held], [paths[i] for i in held]
 
 
+def _dataset_kwargs(
+    obs_encoder: Any,
+    chunk_size: int,
+    cameras: Sequence[str],
+    sensors: Sequence[str],
+    action_mode: str,
+    delta_dims: Any,
+    num_background_frames: int,
+) -> dict[str, Any]:
+    """The :class:`EpisodeDataset` settings that serve a policy's own inputs and targets: its
+    cameras and sensors, its tactile encoder's pipeline and its action mode."""
+    tactile = obs_encoder.tactile_encoder
+    return {
+        "chunk_size": chunk_size,
+        "cameras": list(cameras),
+        "tactile_sensors": list(sensors) if tactile is not None else None,
+        "action_mode": action_mode,
+        "delta_dims": delta_dims,
+        "tactile_transform": None
+        if tactile is None
+        else functools.partial(for_encoder, tactile, num_background_frames=num_background_frames),
+    }
+
+
+def policy_dataset(policy: ACTPolicy, paths: Sequence[Path]) -> EpisodeDataset:
+    """``paths`` as :func:`make_policy`'s datasets served them to ``policy`` in training (its
+    cameras, sensors, tactile pipeline with its background frame count, and action mode): to
+    probe or score a trained policy on the batches it learned from."""
+    cfg = policy.config
+    return EpisodeDataset(
+        list(paths),
+        **_dataset_kwargs(
+            policy.obs_encoder,
+            cfg.chunk_size,
+            policy.cameras,
+            policy.tactile_sensors,
+            cfg.action_mode,
+            cfg.delta_dims,
+            policy.num_background_frames,
+        ),
+    )
+
+
 def make_policy(
     config: ACTTaskConfig, train_paths: Sequence[Path], val_paths: Sequence[Path] = ()
 ) -> tuple[ACTPolicy, EpisodeDataset, EpisodeDataset | None]:
@@ -83,19 +126,15 @@ def make_policy(
         tactile_checkpoint=config.tactile_checkpoint,
         cache_dir=config.cache_dir,
     )
-    tactile = obs_encoder.tactile_encoder
-    common: dict[str, Any] = {
-        "chunk_size": act.chunk_size,
-        "cameras": cameras,
-        "tactile_sensors": sensors if tactile is not None else None,
-        "action_mode": act.action_mode,
-        "delta_dims": act.delta_dims,
-        "tactile_transform": None
-        if tactile is None
-        else functools.partial(
-            for_encoder, tactile, num_background_frames=config.num_background_frames
-        ),
-    }
+    common = _dataset_kwargs(
+        obs_encoder,
+        act.chunk_size,
+        cameras,
+        sensors,
+        act.action_mode,
+        act.delta_dims,
+        config.num_background_frames,
+    )
     train_ds = EpisodeDataset(list(train_paths), **common)
     val_ds = EpisodeDataset(list(val_paths), **common) if val_paths else None
     preprocessor = PreprocessorConfig(
