@@ -143,6 +143,25 @@ def test_cosine_schedule_warms_up_decays_and_resumes_on_its_curve(tmp_path: Path
     assert [r["lr"] for r in _rows(tmp_path / "constant")] == pytest.approx([0.05] * 6)
 
 
+def test_a_checkpoint_from_before_the_schedules_resumes(tmp_path: Path) -> None:
+    from tactile_zoo.constants import TRAINING_STATE_FILE
+
+    class Crashing(ToyTask):
+        crash_at_step = 3
+
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        _toy(tmp_path / "run", task=Crashing)
+    # Such a checkpoint's optimiser groups have no initial rate: the group's rate is it.
+    file = latest_checkpoint(tmp_path / "run") / TRAINING_STATE_FILE
+    state = torch.load(file, weights_only=True)
+    for group in state["optimizer"]["param_groups"]:
+        del group["initial_lr"]
+    torch.save(state, file)
+    resumed = _toy(tmp_path / "run")
+    assert [r["lr"] for r in _rows(tmp_path / "run")] == pytest.approx([0.05] * 6)
+    assert resumed.losses == _toy(tmp_path / "straight").losses[2:]
+
+
 @pytest.mark.parametrize(
     ("field", "value"), [("lr_schedule", "linear"), ("min_lr_ratio", 1.5), ("warmup_steps", -1)]
 )

@@ -310,9 +310,7 @@ class _Run:
             to_channels_last(task)
         folded = while_training.enter_context(folded_frozen_batchnorm(task, run.fold_frozen_bn))
         self.optimizer = build_adamw(task.param_groups(), **task.optimizer_defaults())
-        # The schedule scales each group's own rate (ACT's backbone and head rates differ).
-        for group in self.optimizer.param_groups:
-            group.setdefault("initial_lr", group["lr"])
+        self._record_initial_lr()
         self.params = [p for g in self.optimizer.param_groups for p in g["params"]]
         self.amp_dtype, needs_scaler = resolve_amp(run.amp, ctx.device)
         self.scaler = torch.amp.GradScaler(ctx.device.type, enabled=needs_scaler)
@@ -320,6 +318,11 @@ class _Run:
         # Dropout and other in-model noise differ per rank, as they would for different samples.
         seed_everything(run.seed + 7919 * ctx.rank)
         return folded
+
+    def _record_initial_lr(self) -> None:
+        # The schedule scales each group's own rate (ACT's backbone and head rates differ).
+        for group in self.optimizer.param_groups:
+            group.setdefault("initial_lr", group["lr"])
 
     def load_state(self) -> None:
         """Restore the task, optimiser, scaler and this rank's RNG from the checkpoint."""
@@ -335,6 +338,7 @@ class _Run:
                 previous_checkpoint(resume_from),
             ) from err
         self.optimizer.load_state_dict(state["optimizer"])
+        self._record_initial_lr()  # a checkpoint from before the schedules has none
         self.scaler.load_state_dict(state["scaler"])
         set_rng_state(state["rng"][ctx.rank], ctx.device)
         self.start = self.completed = self.saved = int(state["step"])
@@ -447,7 +451,7 @@ class _Run:
         task.begin_step(step)
         factor = run.lr_factor(step)
         for group in self.optimizer.param_groups:
-            group["lr"] = group.setdefault("initial_lr", group["lr"]) * factor
+            group["lr"] = group["initial_lr"] * factor
         self.optimizer.zero_grad(set_to_none=True)
         autocast = (
             torch.autocast(ctx.device.type, dtype=self.amp_dtype)
