@@ -39,7 +39,7 @@ class _Robot:
         return self.stops > self.lost_stops
 
 
-def _arm(robot: _Robot, mode: str = "track") -> FrankaArm:
+def _arm(robot: _Robot, mode: str | None = "track") -> FrankaArm:
     arm = FrankaArm("127.0.0.2")
     arm._robot, arm._franky, arm._mode = robot, SimpleNamespace(Exception=_FrankyError), mode
     return arm
@@ -83,3 +83,53 @@ def test_a_motion_error_at_the_stop_is_logged_not_raised(
         arm._stop_motion()
     assert robot.stops == 1 and arm._mode is None
     assert "torque signal timed out" in caplog.text
+
+
+class _Starting(_Robot):
+    """Reports the mode ``Move`` from its ``reads_to_start``-th state read after a ``move``
+    (``None``: never), and ``fault`` instead once it has failed."""
+
+    def __init__(self, reads_to_start: int | None, fault: bool = False) -> None:
+        super().__init__(lost_stops=0)
+        self.reads_to_start, self.fault = reads_to_start, fault
+        self.reads = 0
+        self.moved = False
+
+    def move(self, motion: object, asynchronous: bool = False) -> None:
+        self.moved, self.reads = True, 0
+
+    @property
+    def state(self) -> SimpleNamespace:
+        self.reads += 1
+        if self.fault:
+            return SimpleNamespace(robot_mode="Reflex")
+        started = self.reads_to_start is not None and self.reads >= self.reads_to_start
+        return SimpleNamespace(robot_mode="Move" if self.moved and started else "Idle")
+
+
+_MODES = SimpleNamespace(Move="Move", Idle="Idle")
+
+
+def test_a_started_motion_is_waited_for_until_the_robot_runs_it() -> None:
+    robot = _Starting(reads_to_start=5)
+    arm = _arm(robot, mode=None)
+    arm._franky.RobotMode = _MODES
+    arm._start(robot, object(), "starting the tracking motion")
+    # Returned only once running: a stop from now on cannot fall into the start-up window.
+    assert robot.reads == 5
+
+
+def test_a_motion_that_never_runs_is_an_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(franka_module, "_START_WAIT_S", 0.05)
+    arm = _arm(_Starting(reads_to_start=None), mode=None)
+    arm._franky.RobotMode = _MODES
+    with pytest.raises(
+        DeviceError, match=r"did not run the motion within 0.05 s \(robot mode Idle"
+    ):
+        arm._start(arm._robot, object(), "starting the torque motion")
+    faulty = _Starting(reads_to_start=1, fault=True)
+    arm = _arm(faulty, mode=None)
+    arm._franky.RobotMode = _MODES
+    with pytest.raises(DeviceError, match=r"robot mode Reflex"):
+        arm._start(faulty, object(), "starting the torque motion")
+    assert faulty.reads == 1  # a fault ends the wait at once

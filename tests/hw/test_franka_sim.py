@@ -30,6 +30,10 @@ pytestmark = pytest.mark.slow
 
 #: Largest follower-leader joint error (rad) while the leader moves along the script.
 TRACKING_TOLERANCE = 0.1
+#: How long (s) a wait for the simulated robot may take: franky-sim's Python loop can run
+#: several times slower than real time when the machine is busy (a gripper close took over 5 s
+#: beside six CPU-bound processes on 2 cores). Only a failing test waits this long.
+PATIENCE_S = 20.0
 
 # A loopback block of our own: other test runs on the machine may hold 127.0.0.x.
 _BLOCK = 100 + os.getpid() % 150
@@ -72,7 +76,10 @@ def test_follower_tracks_a_scripted_leader(arms) -> None:
     teleop.start()
     try:
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 4.0:
+        # 4 s, longer where the simulated leader lags its script (a busy machine).
+        while time.monotonic() - t0 < 4.0 or (
+            max(moved) < 0.08 and time.monotonic() - t0 < PATIENCE_S
+        ):
             time.sleep(0.05)
             q_lead, q_fol = leader.joint_positions(), follower.joint_positions()
             errors.append(np.abs(q_lead - q_fol).max())
@@ -110,8 +117,8 @@ def test_leader_receives_the_scaled_external_torque(arms) -> None:
     np.testing.assert_allclose(sent_a[-1], np.clip(-1.5 * tau_a[-2], -5, 5), atol=2.0)
     # ... and it reaches the leader robot as its commanded torque. libfranka limits the torque
     # rate and franky-sim's 1 kHz loop runs slower than real time on a loaded machine, so keep
-    # sending the last command until the robot reports it (or give up after 3 s).
-    deadline = time.monotonic() + 3.0
+    # sending the last command until the robot reports it (or give up).
+    deadline = time.monotonic() + PATIENCE_S
     while time.monotonic() < deadline:
         leader.command_torque(sent_a[-1])
         time.sleep(0.02)
@@ -132,7 +139,7 @@ def test_arm_hold_move_and_gripper(arms) -> None:
     time.sleep(0.2)
     np.testing.assert_allclose(arm.joint_positions(), target, atol=0.02)
     arm.set_gripper(True)
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + PATIENCE_S
     while arm.gripper_width() > 0.01 and time.monotonic() < deadline:
         time.sleep(0.1)
     assert arm.gripper_closed() and arm.gripper_width() < 0.01
@@ -140,7 +147,7 @@ def test_arm_hold_move_and_gripper(arms) -> None:
     # as finished, and a blocking call here would stall the control loop forever.
     opener = threading.Thread(target=arm.set_gripper, args=(False,), daemon=True)
     opener.start()
-    opener.join(timeout=5.0)
+    opener.join(timeout=PATIENCE_S)
     assert not opener.is_alive(), "set_gripper(False) blocked the caller"
     assert not arm.gripper_closed()
 

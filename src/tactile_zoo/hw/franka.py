@@ -45,6 +45,9 @@ DEFAULT_DAMPING = (50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0)
 # is therefore repeated until the motion has ended: this often, waiting this long each time.
 _STOP_TRIES = 50
 _STOP_WAIT_S = 0.1
+# ... and a started motion is waited for until the robot runs it (its mode Move: 2-8 ms on
+# franky-sim), so that no stop can arrive in that window at all.
+_START_WAIT_S = 2.0
 
 
 def _vec7(value: Any, what: str) -> np.ndarray:
@@ -266,9 +269,7 @@ class FrankaArm:
                     stiffness=self.stiffness, damping=self.damping
                 )
                 motion.set_reference(franky.JointReference(q=q, dq=np.zeros(7)))
-                self._call(
-                    "starting the tracking motion", lambda: robot.move(motion, asynchronous=True)
-                )
+                self._start(robot, motion, "starting the tracking motion")
                 self._motion, self._mode = motion, "track"
                 return
             self._motion.set_reference(self._franky.JointReference(q=q, dq=np.zeros(7)))
@@ -284,9 +285,7 @@ class FrankaArm:
                 motion = self._franky.SimpleTorqueMotion(
                     initial_torque=tau, signal_timeout=self.torque_timeout_s
                 )
-                self._call(
-                    "starting the torque motion", lambda: robot.move(motion, asynchronous=True)
-                )
+                self._start(robot, motion, "starting the torque motion")
                 self._motion, self._mode = motion, "torque"
                 return
             self._motion.set_torque(tau)
@@ -322,6 +321,27 @@ class FrankaArm:
             if self._mode == "torque":
                 self._stop_motion()
             self.track(q)
+
+    def _start(self, robot: Any, motion: Any, what: str) -> None:
+        """Start ``motion`` asynchronously; return once the robot reports it running (see
+        ``_START_WAIT_S``)."""
+        self._call(what, lambda: robot.move(motion, asynchronous=True))
+        modes = self._franky.RobotMode
+        deadline = time.monotonic() + _START_WAIT_S
+        mode = None
+        while time.monotonic() < deadline:
+            mode = self._call(what, lambda: robot.state.robot_mode)
+            if mode == modes.Move:
+                return
+            if mode != modes.Idle:  # a reflex or a user stop: the motion failed at its start
+                break
+            time.sleep(0.001)
+        # The motion's own error says more than the mode; a join raises it.
+        self._call(what, robot.join_motion, 0.0)
+        raise DeviceError(
+            f"{self.name}: {what}: the robot did not run the motion within {_START_WAIT_S} s "
+            f"(robot mode {mode})"
+        )
 
     def _halt(self, robot: Any) -> None:
         """Stop the running motion and wait until it has ended (see ``_STOP_TRIES``)."""
