@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from ..constants import CAMERA_PREFIX
-from ..deploy.ensemble import execution_settings
+from ..deploy.ensemble import ChunkExecution, execution_settings
 from ..hub import PretrainedMixin
 from ..observation import ObservationEncoder
 from ..registry import register_factory
@@ -77,12 +77,13 @@ class ACTPolicy(FastPathMixin, PretrainedMixin, ACT, saved_as=(KIND, "act")):
         self.preprocessor, self.postprocessor = make_processors(
             obs_encoder, self.config, preprocessor, self.delta_dims
         )
-        coeff = self.config.temporal_ensemble_coeff
-        self.ensembler = (
-            TemporalEnsembler(coeff, self.config.chunk_size) if coeff is not None else None
+        #: The action queue or the temporal ensembler (:meth:`set_execution` changes it).
+        self.execution = ChunkExecution(
+            self.config.temporal_ensemble_coeff,
+            self.config.n_action_steps,
+            self.config.chunk_size,
+            TemporalEnsembler,
         )
-        self._queue: torch.Tensor | None = None
-        self._queue_index = 0
 
     @property
     def cameras(self) -> tuple[str, ...]:
@@ -157,14 +158,7 @@ class ACTPolicy(FastPathMixin, PretrainedMixin, ACT, saved_as=(KIND, "act")):
         the :class:`TemporalEnsembler`; otherwise a chunk every ``n_action_steps`` steps, its
         first ``n_action_steps`` actions in turn.
         """
-        if self.ensembler is not None:
-            return self.ensembler.update(self.predict_action_chunk(batch))
-        if self._queue is None or self._queue_index >= self._queue.shape[1]:
-            self._queue = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]
-            self._queue_index = 0
-        action = self._queue[:, self._queue_index].clone()
-        self._queue_index += 1
-        return action
+        return self.execution.step(lambda: self.predict_action_chunk(batch))
 
     def set_execution(
         self, *, n_action_steps: int | None = None, ensemble: bool | float | None = None
@@ -191,19 +185,18 @@ class ACTPolicy(FastPathMixin, PretrainedMixin, ACT, saved_as=(KIND, "act")):
         self.config = dataclasses.replace(
             self.config, n_action_steps=steps, temporal_ensemble_coeff=coeff
         )
-        self.ensembler = (
-            TemporalEnsembler(coeff, self.config.chunk_size) if coeff is not None else None
-        )
-        self._queue, self._queue_index = None, 0
+        self.execution.configure(coeff, steps)
+
+    @property
+    def ensembler(self) -> TemporalEnsembler | None:
+        """The temporal ensembler, ``None`` when chunks are queued."""
+        return self.execution.ensembler
 
     def reset(self) -> None:
         """Start a new episode: clear the ensembler / action queue and the preprocessor's
         tactile streams (add the new episode's blank frames with :meth:`add_blank` next)."""
         self.preprocessor.reset()
-        if self.ensembler is not None:
-            self.ensembler.reset()
-        self._queue = None
-        self._queue_index = 0
+        self.execution.reset()
 
     def fused_for_inference(
         self, *, channels_last: bool = True, dtype: torch.dtype | None = None

@@ -1,7 +1,12 @@
-"""Temporal ensembling in numpy: :class:`tactile_zoo.act.TemporalEnsembler`'s online rule and
-operation order (float32), so exported and PyTorch policies ensemble the same chunks alike."""
+"""How predicted chunks become actions, shared by the PyTorch and the exported policy: the
+execution rule (:func:`execution_settings`, :class:`ChunkExecution`) and temporal ensembling in
+numpy (:class:`tactile_zoo.act.TemporalEnsembler`'s online rule and operation order, float32),
+so exported and PyTorch policies execute the same chunks alike."""
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -36,6 +41,58 @@ def execution_settings(
     if ensemble is True and new_steps is None:
         steps = 1
     return coeff, steps
+
+
+class ChunkExecution:
+    """One action per control step from predicted chunks: a chunk every ``n_action_steps``
+    steps, its first ``n_action_steps`` actions in turn; or, with ``coeff`` set, a chunk every
+    step folded into ``ensembler_class(coeff, chunk_size)`` (the torch or the numpy
+    :class:`TemporalEnsembler`). Arrays are the caller's kind (torch tensors or numpy arrays,
+    ``(B, k, A)`` chunks, ``(B, A)`` actions); a queued action is a view of its chunk, which is
+    never written again."""
+
+    def __init__(
+        self,
+        coeff: float | None,
+        n_action_steps: int,
+        chunk_size: int,
+        ensembler_class: Callable[[float, int], Any],
+    ) -> None:
+        self.chunk_size = chunk_size
+        self._ensembler_class = ensembler_class
+        self.configure(coeff, n_action_steps)
+
+    def configure(self, coeff: float | None, n_action_steps: int) -> None:
+        """New settings (checked by the caller); starts a new episode."""
+        self.n_action_steps = n_action_steps
+        self.ensembler = (
+            self._ensembler_class(coeff, self.chunk_size) if coeff is not None else None
+        )
+        self.reset()
+
+    @property
+    def coeff(self) -> float | None:
+        """The ensembling coefficient, ``None`` when chunks are queued."""
+        return float(self.ensembler.coeff) if self.ensembler is not None else None
+
+    def reset(self) -> None:
+        """Episode start: forget the pending predictions and the queue."""
+        if self.ensembler is not None:
+            self.ensembler.reset()
+        self._queue: Any = None
+        self._index = 0
+
+    def step(self, predict: Callable[[], Any]) -> Any:
+        """This step's ``(B, A)`` action; ``predict()`` (a ``(B, k, A)`` chunk) is called only
+        on the steps that need a forward."""
+        if self.ensembler is not None:
+            return self.ensembler.update(predict())
+        if self._queue is None or self._index >= self._queue.shape[1]:
+            self._queue = predict()[:, : self.n_action_steps]
+            self._index = 0
+        action = self._queue[:, self._index]
+        self._index += 1
+        return action
 
 
 class TemporalEnsembler:

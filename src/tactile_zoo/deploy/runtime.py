@@ -24,7 +24,7 @@ import numpy as np
 
 from ..constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PREFIX
 from ..validation import check_raw_observation
-from .ensemble import TemporalEnsembler, execution_settings
+from .ensemble import ChunkExecution, TemporalEnsembler, execution_settings
 from .package import STATE_INPUT, read_package_config
 from .preprocess import TactilePipeline, TactileStream, camera_input, uint8_frame
 
@@ -140,12 +140,14 @@ class ExportedPolicy:
             for k in ("state_mean", "state_std", "action_mean", "action_std")
         )
         self.state_dim, self.action_dim = int(cfg["state_dim"]), int(cfg["action_dim"])
-        self.chunk_size, self.n_action_steps = int(cfg["chunk_size"]), int(cfg["n_action_steps"])
+        self.chunk_size = int(cfg["chunk_size"])
         self.delta_dims = int(cfg["delta_dims"]) if cfg["action_mode"] == "delta" else 0
-        coeff = cfg.get("temporal_ensemble_coeff")
-        self.ensembler = TemporalEnsembler(coeff, self.chunk_size) if coeff is not None else None
-        self._queue: np.ndarray | None = None
-        self._queue_index = 0
+        self.execution = ChunkExecution(
+            cfg.get("temporal_ensemble_coeff"),
+            int(cfg["n_action_steps"]),
+            self.chunk_size,
+            TemporalEnsembler,
+        )
 
     # The members rollout.PolicyRunner reads (its RolloutPolicy protocol).
     @property
@@ -172,9 +174,7 @@ class ExportedPolicy:
         """Start an episode: clear the streams (add blank frames next), ensembler and queue."""
         for stream in self.streams.values():
             stream.reset()
-        if self.ensembler is not None:
-            self.ensembler.reset()
-        self._queue, self._queue_index = None, 0
+        self.execution.reset()
 
     def add_blank(self, raw_obs: Mapping[str, Any]) -> bool:
         """One blank (no contact) observation into every sensor's background; returns
@@ -242,14 +242,7 @@ class ExportedPolicy:
     def select_action(self, raw_obs: Mapping[str, Any]) -> np.ndarray:
         """``(1, A)`` absolute action for this control step from one raw observation."""
         batch = self.preprocess(raw_obs)
-        if self.ensembler is not None:
-            return self.ensembler.update(self.predict_from_batch(batch))
-        if self._queue is None or self._queue_index >= self._queue.shape[1]:
-            self._queue = self.predict_from_batch(batch)[:, : self.n_action_steps]
-            self._queue_index = 0
-        action = self._queue[:, self._queue_index].copy()
-        self._queue_index += 1
-        return action
+        return self.execution.step(lambda: self.predict_from_batch(batch))
 
     def set_execution(
         self, *, n_action_steps: int | None = None, ensemble: bool | float | None = None
@@ -265,8 +258,8 @@ class ExportedPolicy:
             ValueError: ``K`` outside ``[1, chunk_size]``, or ensembling with ``K > 1``.
         """
         coeff, steps = execution_settings(
-            self.ensembler.coeff if self.ensembler is not None else None,
-            self.n_action_steps,
+            self.execution.coeff,
+            self.execution.n_action_steps,
             new_steps=n_action_steps,
             ensemble=ensemble,
             default_coeff=DEFAULT_ENSEMBLE_COEFF,
@@ -275,6 +268,14 @@ class ExportedPolicy:
             raise ValueError(f"n_action_steps must be in [1, {self.chunk_size}], got {steps}")
         if coeff is not None and steps != 1:
             raise ValueError(f"temporal ensembling executes one action per forward, got {steps}")
-        self.n_action_steps = steps
-        self.ensembler = TemporalEnsembler(coeff, self.chunk_size) if coeff is not None else None
-        self._queue, self._queue_index = None, 0
+        self.execution.configure(coeff, steps)
+
+    @property
+    def n_action_steps(self) -> int:
+        """Actions executed per forward (1 while ensembling)."""
+        return int(self.execution.n_action_steps)
+
+    @property
+    def ensembler(self) -> TemporalEnsembler | None:
+        """The temporal ensembler, ``None`` when chunks are queued."""
+        return self.execution.ensembler
