@@ -354,11 +354,9 @@ def test_vision_pretrained_defaults_agree_with_the_study() -> None:
     assert ACTTaskConfig(dataset="d").observation.vision_backbone == "resnet18"
 
 
-def test_policy_carries_the_datasets_preprocessing_and_action_mode(episodes: Path) -> None:
-    from tactile_zoo.data.hdf5 import list_episodes
-    from tactile_zoo.training.act import make_policy
-
-    config = ACTTaskConfig(
+def _delta_config(episodes: Path) -> ACTTaskConfig:
+    """A tiny delta-action ACT with a ResNet-18 touch encoder and resnet10t cameras."""
+    return ACTTaskConfig(
         dataset=str(episodes),
         observation=ObservationConfig(
             encoder="resnet18", encoder_kwargs={"img_size": [32, 32]}, vision_backbone="resnet10t"
@@ -367,6 +365,13 @@ def test_policy_carries_the_datasets_preprocessing_and_action_mode(episodes: Pat
         num_background_frames=NUM_BG,
         policy={**TINY_POLICY, "action_mode": "delta"},
     )
+
+
+def test_policy_carries_the_datasets_preprocessing_and_action_mode(episodes: Path) -> None:
+    from tactile_zoo.data.hdf5 import list_episodes
+    from tactile_zoo.training.act import make_policy
+
+    config = _delta_config(episodes)
     paths = list_episodes(episodes)
     policy, train_ds, val_ds = make_policy(config, paths[:2], paths[2:])
     assert policy.config.action_mode == "delta" and policy.delta_dims == 7
@@ -381,15 +386,7 @@ def test_policy_dataset_serves_the_policy_its_training_batches(episodes: Path) -
     from tactile_zoo.data.hdf5 import list_episodes
     from tactile_zoo.training.act import make_policy, policy_dataset
 
-    config = ACTTaskConfig(
-        dataset=str(episodes),
-        observation=ObservationConfig(
-            encoder="resnet18", encoder_kwargs={"img_size": [32, 32]}, vision_backbone="resnet10t"
-        ),
-        vision_pretrained=False,
-        num_background_frames=NUM_BG,
-        policy={**TINY_POLICY, "action_mode": "delta"},
-    )
+    config = _delta_config(episodes)
     paths = list_episodes(episodes)
     policy, train_ds, _ = make_policy(config, paths[:2])
     # Rebuilt from the policy alone (as after from_pretrained): the same tensors, background
