@@ -52,7 +52,7 @@ from typing import Any
 import torch
 
 import tactile_zoo as tz
-from tactile_zoo.training.runtime import cpu_has_native_bf16
+from tactile_zoo.training.speed import cpu_has_native_bf16
 
 from . import cases
 from .policy_step import matmul_peak

@@ -8,6 +8,8 @@ from typing import Any
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import tactile_zoo as tz
 from tactile_zoo.layers.batchnorm import (
@@ -18,7 +20,7 @@ from tactile_zoo.layers.batchnorm import (
 )
 from tactile_zoo.training import RunConfig, runtime, speed
 from tactile_zoo.training.act import act_param_groups
-from tactile_zoo.training.runtime import resolve_amp
+from tactile_zoo.training.speed import resolve_amp
 
 from ..act.tiny import tiny_batch, tiny_policy
 from .test_runtime import TASKS, _task_config, episode_dirs  # noqa: F401  (fixture)
@@ -42,7 +44,7 @@ def test_defaults_are_the_fast_safe_ones() -> None:
 
 
 def test_bf16_is_refused_where_the_cpu_lacks_it(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(runtime, "cpu_has_native_bf16", lambda: False)
+    monkeypatch.setattr(speed, "cpu_has_native_bf16", lambda: False)
     with pytest.raises(ValueError, match="no native bf16"):
         resolve_amp("bf16", torch.device("cpu"))
     assert resolve_amp("auto", torch.device("cpu")) == (None, False)  # auto falls back to fp32
@@ -120,6 +122,7 @@ def test_every_switch_reaches_every_task(
                 seen.get("live_folded", 0),
                 sum(type(m) is LiveFoldedConv2d for m in module.modules()),
             )
+            seen["guarded"] = sum(isinstance(m, speed._NarrowGuard) for m in module.modules())
             return module(*args)
 
         return call
@@ -127,7 +130,7 @@ def test_every_switch_reaches_every_task(
     monkeypatch.setattr(runtime, "build_adamw", adamw)
     monkeypatch.setattr(runtime, "to_channels_last", channels_last)
     monkeypatch.setattr(runtime, "compile_model", compile_model)
-    monkeypatch.setattr(runtime, "cpu_has_native_bf16", lambda: True)  # any CPU runs bf16
+    monkeypatch.setattr(speed, "cpu_has_native_bf16", lambda: True)  # any CPU runs bf16
     overrides = {"steps": 1, "checkpoint_every": 0, "amp": "bf16", "compile": True}
     train_from_config(_task_config(task, tmp_path / "run", episode_dirs, **overrides))
     assert seen["channels_last"] is seen["compiled"], "the task itself, before compiling"
@@ -136,6 +139,9 @@ def test_every_switch_reaches_every_task(
     if task == "act":  # its tiny ResNet cameras have frozen BatchNorms; folded only while training
         assert seen["live_folded"] > 0
     assert not any(type(m) is LiveFoldedConv2d for m in seen["compiled"].modules())
+    # The one-column guard is on exactly where this machine's bf16 needs it, and only then.
+    assert (seen["guarded"] > 0) == (not speed.cpu_bf16_narrow_conv_ok())
+    assert not any(isinstance(m, speed._NarrowGuard) for m in seen["compiled"].modules())
 
 
 #: bf16 training's loss may differ from fp32's by this much (relative) at every one of the 50
@@ -189,3 +195,64 @@ def test_the_training_fold_keeps_the_batchnorm_where_the_machine_probe_fails(
         assert type(encoder.backbone.conv1) is torch.nn.Conv2d
         assert type(encoder.backbone.layer1[0].conv1) is LiveFoldedConv2d
     assert not any(type(m) is LiveFoldedConv2d for m in encoder.modules())
+
+
+def _weight_grad(conv: torch.nn.Conv2d, x: torch.Tensor, g_out: torch.Tensor, bf16: bool) -> Any:
+    conv.weight.grad = None
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        y = conv(x)
+    y.float().backward(g_out)
+    return y.dtype, conv.weight.grad
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    height=st.integers(1, 7),
+    kernel=st.sampled_from([(3, 1), (7, 3)]),
+    channels_last=st.booleans(),
+)
+def test_the_narrow_guard_gives_one_column_inputs_fp32_weight_gradients(
+    height: int, kernel: tuple[int, int], channels_last: bool
+) -> None:
+    # Where cpu_bf16_narrow_conv_ok fails, oneDNN's bf16 gradient here is garbage (NaN
+    # included) in about half the calls: several calls each, against fp32.
+    gen = torch.Generator().manual_seed(height)
+    conv = torch.nn.Conv2d(8, 16, kernel[0], stride=2, padding=kernel[1], bias=False)
+    x = torch.randn(2, 8, height, 1, generator=gen)
+    if channels_last:
+        conv, x = (
+            conv.to(memory_format=torch.channels_last),
+            x.to(memory_format=torch.channels_last),
+        )
+    g_out = torch.randn(conv(x).shape, generator=gen)
+    _, ref = _weight_grad(conv, x, g_out, bf16=False)
+    with speed.guarded_narrow_convs(conv) as count:
+        assert count == 1
+        for _ in range(4):
+            dtype, got = _weight_grad(conv, x, g_out, bf16=True)
+            assert dtype == torch.bfloat16, "the output keeps the autocast dtype"
+            # g_out reaches the fp32 convolution through the output's bf16 cast.
+            torch.testing.assert_close(got, ref, rtol=2e-2, atol=2e-2 * float(ref.abs().max()))
+    assert type(conv) is torch.nn.Conv2d
+
+
+def test_the_narrow_guard_swaps_strided_convs_only_and_changes_no_tensor() -> None:
+    encoder = tz.create_encoder("resnet18", img_size=(32, 32))
+    before = {k: v.clone() for k, v in encoder.state_dict().items()}
+    strided = [m for m in encoder.modules() if isinstance(m, torch.nn.Conv2d) and m.stride[-1] > 1]
+    with speed.guarded_narrow_convs(encoder, enabled=False) as count:
+        assert count == 0 and not any(isinstance(m, speed._NarrowGuard) for m in encoder.modules())
+    x = torch.randn(2, 3, 32, 32)  # wider than a column everywhere: the bf16 path, untouched
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        unguarded = encoder(x)
+    with speed.guarded_narrow_convs(encoder) as count:
+        assert count == len(strided) == 7  # the stem, and 3 stages x (first conv, downsample)
+        guarded = [m for m in encoder.modules() if isinstance(m, speed._NarrowGuard)]
+        assert guarded == strided
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+            assert torch.equal(encoder(x), unguarded)
+    assert not any(isinstance(m, speed._NarrowGuard) for m in encoder.modules())
+    after = encoder.state_dict()
+    assert before.keys() == after.keys()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+

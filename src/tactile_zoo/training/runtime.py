@@ -29,7 +29,6 @@ What it guarantees for every task:
 from __future__ import annotations
 
 import contextlib
-import functools
 import json
 import logging
 import math
@@ -68,7 +67,15 @@ from .checkpoint import (
 )
 from .config import RunConfig, check_same_settings
 from .sinks import MetricSinks
-from .speed import build_adamw, compile_model, folded_frozen_batchnorm, to_channels_last
+from .speed import (
+    build_adamw,
+    compile_model,
+    cpu_bf16_narrow_conv_ok,
+    folded_frozen_batchnorm,
+    guarded_narrow_convs,
+    resolve_amp,
+    to_channels_last,
+)
 from .task import TrainingTask
 
 logger = logging.getLogger(__name__)
@@ -98,75 +105,6 @@ class FitResult:
     export_dir: Path
     rank: int = 0
     extras: dict[str, Any] = field(default_factory=dict)
-
-
-# --------------------------------------------------------------------------- precision
-
-
-@functools.cache
-def cpu_bf16_patch_conv_ok() -> bool:
-    """Whether bf16 autocast computes a patchify convolution correctly on this CPU.
-
-    torch 2.14.1's oneDNN bf16 ``Conv2d`` with kernel = stride = 16 and an even number of input
-    channels >= 4 returns wrong values on some Intel AMX CPUs (Sparsh's 6-channel patch
-    embedding hits it). Detected, never assumed: one small convolution against fp32.
-    """
-    gen = torch.Generator().manual_seed(0)
-    x = torch.randn(1, 6, 32, 32, generator=gen)
-    w = torch.randn(8, 6, 16, 16, generator=gen) / 40
-    ref = torch.nn.functional.conv2d(x, w, stride=16)
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        got = torch.nn.functional.conv2d(x, w, stride=16).float()
-    return bool((got - ref).norm() <= 2e-2 * ref.norm())
-
-
-def cpu_has_native_bf16() -> bool:
-    return any(
-        bool(getattr(torch.cpu, name, lambda: False)())
-        for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
-    )
-
-
-def resolve_amp(mode: str, device: torch.device) -> tuple[torch.dtype | None, bool]:
-    """``(autocast dtype or None, whether a GradScaler is needed)`` for ``RunConfig.amp``.
-
-    Raises:
-        ValueError: ``"fp16"`` off CUDA, or ``"bf16"`` on a device without native bf16 (a CPU
-            without AVX512-BF16 / AMX, a GPU before Ampere), where torch would emulate it at a
-            fraction of fp32's speed.
-    """
-    if mode == "fp16" and device.type != "cuda":
-        raise ValueError("amp='fp16' needs a CUDA device; use amp='bf16' or 'off' on the CPU")
-    if mode == "bf16" and device.type == "cpu" and not cpu_has_native_bf16():
-        raise ValueError(
-            "amp='bf16': this CPU has no native bf16 (neither AVX512-BF16 nor AMX), so bf16 "
-            "would be emulated and slower than fp32; use amp='off' (or 'auto')"
-        )
-    if mode == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
-        raise ValueError(
-            f"amp='bf16': {torch.cuda.get_device_name(device)} has no bf16 support; use "
-            "amp='fp16' or 'off' (or 'auto')"
-        )
-    if mode == "auto":
-        if device.type == "cuda":
-            mode = "bf16" if torch.cuda.is_bf16_supported() else "fp16"
-        elif device.type == "cpu" and cpu_has_native_bf16():
-            mode = "bf16" if cpu_bf16_patch_conv_ok() else "off"
-            if mode == "off":
-                logger.warning(
-                    "amp=auto: this CPU's bf16 patch convolutions are wrong (torch oneDNN bug); "
-                    "training in fp32"
-                )
-        else:
-            mode = "off"
-    if mode == "off":
-        return None, False
-    if mode == "bf16" and device.type == "cpu" and not cpu_bf16_patch_conv_ok():
-        logger.warning(
-            "amp=bf16 on a CPU whose bf16 patch convolutions are wrong (torch oneDNN bug): "
-            "ViT encoders (Sparsh, T3) will compute garbage; use amp='off'"
-        )
-    return (torch.bfloat16 if mode == "bf16" else torch.float16), mode == "fp16"
 
 
 def shard_generator(seed: int, step: int, shard: int) -> torch.Generator:
@@ -309,10 +247,14 @@ class _Run:
         if run.channels_last:
             to_channels_last(task)
         folded = while_training.enter_context(folded_frozen_batchnorm(task, run.fold_frozen_bn))
+        self.amp_dtype, needs_scaler = resolve_amp(run.amp, ctx.device)
+        cpu_bf16 = ctx.device.type == "cpu" and self.amp_dtype == torch.bfloat16
+        while_training.enter_context(
+            guarded_narrow_convs(task, cpu_bf16 and not cpu_bf16_narrow_conv_ok())
+        )
         self.optimizer = build_adamw(task.param_groups(), **task.optimizer_defaults())
         self._record_initial_lr()
         self.params = [p for g in self.optimizer.param_groups for p in g["params"]]
-        self.amp_dtype, needs_scaler = resolve_amp(run.amp, ctx.device)
         self.scaler = torch.amp.GradScaler(ctx.device.type, enabled=needs_scaler)
         self.clip = task.default_grad_clip if run.grad_clip is None else run.grad_clip
         # Dropout and other in-model noise differ per rank, as they would for different samples.
