@@ -133,6 +133,27 @@ def test_touch_expert_inserts_where_the_blind_ones_jam() -> None:
             assert station.task.info["max_jam_force"] > station.task.jam
 
 
+def test_touch_expert_enters_the_hole_centred() -> None:
+    # Untrimmed, every plug entered 0.39 mm off the centre, 0.2 mm inside the clearance: the
+    # demos a policy learns from had that margin only. jitter=0: the experiment's setting.
+    station = SimStation(Insertion(jitter=0.0), cameras=(), tactile=True)
+    expert, task = make_expert(station, touch=True), station.task
+    assert isinstance(task, Insertion)
+    misses = []
+    for seed in (20000, 20001, 20002):
+        obs = station.reset(seed=seed)
+        expert.reset(obs)
+        entry = None
+        while not station.done:
+            station.apply(expert(obs))
+            obs = station.observe()
+            if entry is None and task.plug_bottom(station.data) < task.top + 0.001:
+                entry = station.data.xpos[task.in_hand_body()][0] - task.socket_xy(station.scene)[0]
+        assert entry is not None and task.success
+        misses.append(entry)
+    assert max(abs(m) for m in misses) < 0.15e-3, misses
+
+
 @pytest.mark.slow
 def test_same_seed_same_episode() -> None:
     station = SimStation("Insertion", cameras=(), tactile=True)

@@ -327,7 +327,7 @@ class InsertSearcher(InsertExpert):
         seen = self._tcp_z(np.asarray(obs[STATE_KEY], float)[:7])
         last, self._last_z = self._last_z, seen
         step = self.CANDIDATES[min(self._try, len(self.CANDIDATES) - 1)]
-        x = hole[0] - step * 2 * task.clearance
+        x = hole[0] - step * 2 * task.clearance + self.TRIM  # the expert's calibration
         bottom_seen = self._plug_bottom_from_tcp(seen) - task.top
         if self._phase == "align":
             if self._goto([x, hole[1], self._z_for(PRE_INSERT)], SLOW) and self._phase_t >= 8:

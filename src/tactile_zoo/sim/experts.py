@@ -388,6 +388,11 @@ class InsertExpert(_Expert):
     GAIN = 1.0 / 14660.0
     #: Frames the estimate averages (the newest ones: the plug can creep in the grasp).
     AVERAGE = 6
+    #: Added to the aligned TCP's x (m): the mean of hole x - plug x where the plug enters
+    #: the hole, with no trim, over seeds 100-115 (std 0.04 mm). The arm lags its command
+    #: there and the plug sits lower in the hand after the descent; untrimmed, every plug
+    #: entered that far off the hole's centre, 0.17 mm inside the 0.6 mm clearance.
+    TRIM = 0.000393
 
     def reset(self, obs: Observation) -> None:
         super().reset(obs)
@@ -468,7 +473,7 @@ class InsertExpert(_Expert):
             if self._goto([*hole, self._z_for(CARRY_HEIGHT)], FAST) and self._phase_t >= 4:
                 self._set("align")
         elif self._phase == "align":
-            target = [hole[0] - self.estimate, hole[1], self._z_for(PRE_INSERT)]
+            target = [hole[0] - self.estimate + self.TRIM, hole[1], self._z_for(PRE_INSERT)]
             if self._goto(target, SLOW) and self._phase_t >= 8:
                 self._set("insert")
         elif self._phase == "insert":
