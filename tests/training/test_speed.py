@@ -255,4 +255,3 @@ def test_the_narrow_guard_swaps_strided_convs_only_and_changes_no_tensor() -> No
     after = encoder.state_dict()
     assert before.keys() == after.keys()
     assert all(torch.equal(before[k], after[k]) for k in before)
-
