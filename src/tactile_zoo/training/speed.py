@@ -32,6 +32,7 @@ import torch
 from torch import nn
 
 from ..layers.batchnorm import live_folded_batchnorm
+from ..layers.patchify import BF16_CORRECT_RTOL, bf16_patch_conv_broken
 
 logger = logging.getLogger(__name__)
 
@@ -96,23 +97,6 @@ def compile_model(module: nn.Module, device: torch.device) -> Callable[..., Any]
     return torch.compile(module)
 
 
-@functools.cache
-def cpu_bf16_patch_conv_ok() -> bool:
-    """Whether bf16 autocast computes a patchify convolution correctly on this CPU.
-
-    torch 2.14.1's oneDNN bf16 ``Conv2d`` with kernel = stride = 16 and an even number of input
-    channels >= 4 returns wrong values on some Intel AMX CPUs (Sparsh's 6-channel patch
-    embedding hits it). Detected, never assumed: one small convolution against fp32.
-    """
-    gen = torch.Generator().manual_seed(0)
-    x = torch.randn(1, 6, 32, 32, generator=gen)
-    w = torch.randn(8, 6, 16, 16, generator=gen) / 40
-    ref = torch.nn.functional.conv2d(x, w, stride=16)
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        got = torch.nn.functional.conv2d(x, w, stride=16).float()
-    return bool((got - ref).norm() <= 2e-2 * ref.norm())
-
-
 def cpu_has_native_bf16() -> bool:
     return any(
         bool(getattr(torch.cpu, name, lambda: False)())
@@ -144,7 +128,7 @@ def resolve_amp(mode: str, device: torch.device) -> tuple[torch.dtype | None, bo
         if device.type == "cuda":
             mode = "bf16" if torch.cuda.is_bf16_supported() else "fp16"
         elif device.type == "cpu" and cpu_has_native_bf16():
-            mode = "bf16" if cpu_bf16_patch_conv_ok() else "off"
+            mode = "off" if bf16_patch_conv_broken() else "bf16"
             if mode == "off":
                 logger.warning(
                     "amp=auto: this CPU's bf16 patch convolutions are wrong (torch oneDNN bug); "
@@ -154,7 +138,7 @@ def resolve_amp(mode: str, device: torch.device) -> tuple[torch.dtype | None, bo
             mode = "off"
     if mode == "off":
         return None, False
-    if mode == "bf16" and device.type == "cpu" and not cpu_bf16_patch_conv_ok():
+    if mode == "bf16" and device.type == "cpu" and bf16_patch_conv_broken():
         logger.warning(
             "amp=bf16 on a CPU whose bf16 patch convolutions are wrong (torch oneDNN bug): "
             "ViT encoders (Sparsh, T3) will compute garbage; use amp='off'"
@@ -191,7 +175,7 @@ def cpu_bf16_narrow_conv_ok() -> bool:
             got = weight_grad(
                 x.contiguous(memory_format=fmt), w.contiguous(memory_format=fmt), True
             )
-            if not bool((got - ref).norm() <= 2e-2 * ref.norm()):  # NaN fails too
+            if not bool((got - ref).norm() <= BF16_CORRECT_RTOL * ref.norm()):  # NaN fails too
                 return False
     return True
 
