@@ -12,7 +12,13 @@ from tactile_zoo.constants import STATE_KEY, TACTILE_PREFIX
 from tactile_zoo.sim.audit import leak_audit
 from tactile_zoo.sim.baselines import InsertSearcher, make_clever_blind
 from tactile_zoo.sim.env import SimStation
-from tactile_zoo.sim.experts import InsertExpert, imprint_centroid, imprint_shift, make_expert
+from tactile_zoo.sim.experts import (
+    InsertExpert,
+    imprint_centroid,
+    imprint_shift,
+    make_expert,
+    run_scripted_episode,
+)
 from tactile_zoo.sim.insertion import Insertion
 from tactile_zoo.sim.tasks import GRIP_STEPS, SIM_TASKS, STAGES
 from tactile_zoo.transforms import DEFAULT_NUM_BACKGROUND_FRAMES
@@ -139,18 +145,17 @@ def test_touch_expert_enters_the_hole_centred() -> None:
     station = SimStation(Insertion(jitter=0.0), cameras=(), tactile=True)
     expert, task = make_expert(station, touch=True), station.task
     assert isinstance(task, Insertion)
-    misses = []
-    for seed in (20000, 20001, 20002):
-        obs = station.reset(seed=seed)
-        expert.reset(obs)
-        entry = None
-        while not station.done:
-            station.apply(expert(obs))
-            obs = station.observe()
-            if entry is None and task.plug_bottom(station.data) < task.top + 0.001:
-                entry = station.data.xpos[task.in_hand_body()][0] - task.socket_xy(station.scene)[0]
-        assert entry is not None and task.success
-        misses.append(entry)
+    misses: list[float] = []
+
+    def at_entry() -> None:  # plug x - hole x, the first step the plug is at the socket's top
+        if len(misses) == episode and task.plug_bottom(station.data) < task.top + 0.001:
+            misses.append(
+                float(station.data.xpos[task.in_hand_body()][0] - task.socket_xy(station.scene)[0])
+            )
+
+    for episode, seed in enumerate((20000, 20001, 20002)):
+        run_scripted_episode(station, expert, seed=seed, after_step=at_entry)
+        assert len(misses) == episode + 1 and task.success
     assert max(abs(m) for m in misses) < 0.15e-3, misses
 
 
