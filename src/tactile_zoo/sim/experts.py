@@ -390,8 +390,8 @@ class InsertExpert(_Expert):
     AVERAGE = 6
     #: Added to the aligned TCP's x (m): the mean of hole x - plug x where the plug enters
     #: the hole, with no trim, over seeds 100-115 (std 0.04 mm). The arm lags its command
-    #: there and the plug sits lower in the hand after the descent; untrimmed, every plug
-    #: entered that far off the hole's centre, 0.17 mm inside the 0.6 mm clearance.
+    #: there (0.20 mm) and the plug sits 0.31 mm to -x of its offset from the TCP; untrimmed,
+    #: every plug entered that far off the hole's centre, 0.17 mm inside the 0.6 mm clearance.
     TRIM = 0.000393
 
     def reset(self, obs: Observation) -> None:
