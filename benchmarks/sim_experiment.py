@@ -59,8 +59,8 @@ def policy_settings(args: argparse.Namespace) -> dict[str, Any]:
 
 def build_task(args: argparse.Namespace) -> Any:
     """A fresh task of ``--task`` with its ``--task-option`` settings (one per station)."""
+    from tactile_zoo.sim.catalog import make_task
     from tactile_zoo.sim.options import parse_task_options
-    from tactile_zoo.sim.tasks import make_task
 
     return make_task(args.task, **parse_task_options(args.task_option))
 
@@ -283,7 +283,6 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     import torch
 
-    import tactile_zoo.sim.insertion  # noqa: F401  (registers Insertion in SIM_TASKS)
     from tactile_zoo.sim.tasks import STAGES
 
     if not build_task(args).touch_dependent:

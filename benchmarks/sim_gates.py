@@ -35,9 +35,9 @@ READS_FRAMES = ("Insertion",)
 
 def run_share(task: str, kind: str, seeds: list[int], options: dict | None = None) -> list[dict]:
     from tactile_zoo.sim.baselines import make_clever_blind
+    from tactile_zoo.sim.catalog import make_task
     from tactile_zoo.sim.env import SimStation
     from tactile_zoo.sim.experts import make_expert, run_scripted_episode
-    from tactile_zoo.sim.tasks import make_task
 
     station = SimStation(
         make_task(task, **(options or {})), cameras=(), tactile=task in READS_FRAMES
@@ -74,9 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     add_task_option_argument(parser)
     args = parser.parse_args(argv)
     options = parse_task_options(args.task_option)
-    # Registers Insertion in SIM_TASKS (it registers itself on import; make_task needs it).
-    import tactile_zoo.sim.insertion  # noqa: F401
-    from tactile_zoo.sim.tasks import STAGES, make_task
+    from tactile_zoo.sim.catalog import make_task
+    from tactile_zoo.sim.tasks import STAGES
     from tactile_zoo.stats import wilson_interval
 
     jobs = []

@@ -49,9 +49,9 @@ def entry_offsets(
 
     from tactile_zoo.act import ACTPolicy
     from tactile_zoo.rollout import PolicyRunner
+    from tactile_zoo.sim.catalog import make_task
     from tactile_zoo.sim.env import SimStation
     from tactile_zoo.sim.experts import make_expert, run_scripted_episode
-    from tactile_zoo.sim.tasks import make_task
 
     task = make_task("Insertion", **options)
     expert = policy in ("touch_expert", "blind_expert")

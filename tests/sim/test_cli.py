@@ -47,8 +47,8 @@ def test_task_options_reach_the_task_and_bad_ones_are_refused(tmp_path, capsys) 
     assert "Insertion has no setting 'bogus'" in err and "'jitter'" in err
     assert not out.exists()  # refused before a station was built
     # jitter=0 fixes the port: two seeds put the socket at the same place.
+    from tactile_zoo.sim.catalog import make_task
     from tactile_zoo.sim.env import SimStation
-    from tactile_zoo.sim.tasks import make_task
 
     def socket(seed: int, **options: float) -> list[float]:
         station = SimStation(make_task("Insertion", **options), seed=seed, cameras=())

@@ -12,11 +12,12 @@ import cv2
 import numpy as np
 import pytest
 
+from tactile_zoo.sim.catalog import SIM_TASKS
 from tactile_zoo.sim.digit import DigitShader
 from tactile_zoo.sim.gel import GelModel
 from tactile_zoo.sim.insertion import Insertion
 from tactile_zoo.sim.scene import GEL_HALF
-from tactile_zoo.sim.tasks import SIM_TASKS, PressHold, TouchSqueeze, Wipe
+from tactile_zoo.sim.tasks import PressHold, TouchSqueeze, Wipe
 
 #: A plate over the whole gel: ``<tactile>`` reports a uniform overlap.
 PLATE = np.full((32, 24), 1e-4, np.float32)

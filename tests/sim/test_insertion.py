@@ -11,6 +11,7 @@ import pytest
 from tactile_zoo.constants import STATE_KEY, TACTILE_PREFIX
 from tactile_zoo.sim.audit import leak_audit
 from tactile_zoo.sim.baselines import InsertSearcher, make_clever_blind
+from tactile_zoo.sim.catalog import SIM_TASKS
 from tactile_zoo.sim.env import SimStation
 from tactile_zoo.sim.experts import (
     InsertExpert,
@@ -20,7 +21,7 @@ from tactile_zoo.sim.experts import (
     run_scripted_episode,
 )
 from tactile_zoo.sim.insertion import Insertion
-from tactile_zoo.sim.tasks import GRIP_STEPS, SIM_TASKS, STAGES
+from tactile_zoo.sim.tasks import GRIP_STEPS, STAGES
 from tactile_zoo.transforms import DEFAULT_NUM_BACKGROUND_FRAMES
 
 

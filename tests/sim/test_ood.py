@@ -6,11 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tactile_zoo.sim.catalog import SIM_TASKS
 from tactile_zoo.sim.env import SimStation
 from tactile_zoo.sim.experts import make_expert
 from tactile_zoo.sim.gym import make_env
 from tactile_zoo.sim.ood import parse_ood
-from tactile_zoo.sim.tasks import SIM_TASKS, STAGES
+from tactile_zoo.sim.tasks import STAGES
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

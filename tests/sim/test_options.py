@@ -7,7 +7,7 @@ import argparse
 
 import pytest
 
-import tactile_zoo.sim.insertion  # noqa: F401  (registers Insertion in SIM_TASKS, as sim.env does)
+from tactile_zoo.sim.catalog import SIM_TASKS, make_task
 from tactile_zoo.sim.evaluation import EvalSettings, finished_episodes
 from tactile_zoo.sim.options import (
     SIM_TASK_NAMES,
@@ -15,7 +15,6 @@ from tactile_zoo.sim.options import (
     add_task_option_argument,
     parse_task_options,
 )
-from tactile_zoo.sim.tasks import SIM_TASKS, make_task
 
 
 def test_the_task_name_table_is_sim_tasks() -> None:

@@ -14,11 +14,12 @@ import threading
 import numpy as np
 import pytest
 
+from tactile_zoo.sim.catalog import make_task
 from tactile_zoo.sim.env import SimStation
 from tactile_zoo.sim.ik import TcpIK
 from tactile_zoo.sim.scene import GRIPPER_MAX, HOME_Q, build_scene
 from tactile_zoo.sim.server import STATUS_PREFIX, SimServer, _status, main
-from tactile_zoo.sim.tasks import TouchSqueeze, make_task
+from tactile_zoo.sim.tasks import TouchSqueeze
 
 # A loopback block of our own (the hardware tests use 100..249).
 _HOST = f"127.{250 + os.getpid() % 5}.{os.getpid() % 250}.9"

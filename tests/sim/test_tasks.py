@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from tactile_zoo.constants import STATE_KEY
+from tactile_zoo.sim.catalog import SIM_TASKS
 from tactile_zoo.sim.env import SimStation
 from tactile_zoo.sim.experts import make_expert
 from tactile_zoo.sim.scene import WIDTH_RESOLUTION, set_arm_servo
-from tactile_zoo.sim.tasks import SIM_TASKS, STAGES, TouchSqueeze, Wipe
+from tactile_zoo.sim.tasks import STAGES, TouchSqueeze, Wipe
 
 
 def _episode(station: SimStation, expert, seed: int) -> dict[str, bool]:

@@ -36,11 +36,12 @@ import numpy as np
 from ..constants import CAMERA_PREFIX, STATE_KEY, TACTILE_PREFIX
 from ..transforms import DEFAULT_NUM_BACKGROUND_FRAMES
 from ..transforms.steps import estimate_background
+from .catalog import make_task
 from .env import SimStation
 from .experts import make_expert
 from .insertion import Insertion
 from .task_base import Task
-from .tasks import PressHold, TouchSqueeze, Wipe, make_task
+from .tasks import PressHold, TouchSqueeze, Wipe
 
 log = logging.getLogger(__name__)
 

@@ -37,10 +37,12 @@ from .experts import (
     InsertExpert,
     PressExpert,
     SqueezeExpert,
+    VaseExpert,
     WipeExpert,
 )
 from .insertion import Insertion
 from .tasks import PressHold, TouchSqueeze, Wipe
+from .vase import VaseWipe
 
 
 def _state(obs: Observation) -> np.ndarray:
@@ -280,6 +282,12 @@ class ArmOffsetWiper(WipeExpert):
         return super().__call__(obs)
 
 
+class ArmOffsetVaseWiper(ArmOffsetWiper):
+    """:class:`ArmOffsetWiper` on a vase: the same gauge, the vase expert's strokes."""
+
+    OVERRUN = VaseExpert.OVERRUN
+
+
 class InsertSearcher(InsertExpert):
     """Insertion without touch, searching: the clever-blind baseline of :class:`Insertion`.
 
@@ -354,6 +362,8 @@ def make_clever_blind(station: SimStation) -> Any:
         return ServoOffsetSqueezer(station)
     if isinstance(station.task, PressHold):
         return ArmOffsetPresser(station)
+    if isinstance(station.task, VaseWipe):
+        return ArmOffsetVaseWiper(station)
     if isinstance(station.task, Wipe):
         return ArmOffsetWiper(station)
     if isinstance(station.task, Insertion):

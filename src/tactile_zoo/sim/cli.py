@@ -29,8 +29,7 @@ from .options import (
 
 def _task(args: argparse.Namespace) -> Any:
     """The task of ``--task`` with its ``--task-option`` settings (a fresh one per station)."""
-    from . import insertion  # noqa: F401  (Insertion adds itself to the task table)
-    from .tasks import make_task
+    from .catalog import make_task
 
     return make_task(args.task, **parse_task_options(args.task_option))
 

@@ -32,11 +32,8 @@ import numpy as np
 from ..constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PREFIX
 from ..rollout.clock import Clock, MonotonicClock
 from ..rollout.station import Observation, StationSpec, timestamp_key
-
-# The insertion task lives in a module of its own (it subclasses Task) and adds itself to
-# SIM_TASKS; imported here, it is known wherever a station can be built.
-from . import insertion as _insertion  # noqa: F401
 from ._gl import check_rendering, import_mujoco
+from .catalog import make_task
 from .digit import DIGIT_SHAPE, DigitShader
 from .gel import GelModel
 from .ood import OODScene
@@ -58,7 +55,6 @@ from .scene import (
     set_gripper_servo,
 )
 from .task_base import Task
-from .tasks import make_task
 
 #: ``mode`` values of :class:`SimStation`. Server mode (the scene under franky-sim's
 #: libfranka-protocol server, driven through ``tactile_zoo.hw.FrankaArm``) runs in a child
@@ -134,7 +130,7 @@ class SimStation:
     """The simulated FR3 + Franka Hand station with two cameras and two DIGITs.
 
     Args:
-        task: A task name (:data:`tactile_zoo.sim.tasks.SIM_TASKS`) or a :class:`Task`.
+        task: A task name (:data:`tactile_zoo.sim.catalog.SIM_TASKS`) or a :class:`Task`.
         seed: Seeds the first episode; each :meth:`reset` draws the next episode's seed from
             it (``reset(seed=...)`` restarts the sequence).
         cameras: Cameras to render (subset of ``("front", "wrist")``); ``()`` renders none. A

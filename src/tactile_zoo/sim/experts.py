@@ -27,6 +27,7 @@ from .insertion import Insertion
 from .scene import GEL_HALF, GRIPPER_MAX
 from .task_base import GRIP_STEPS
 from .tasks import PressHold, TouchSqueeze, Wipe
+from .vase import VaseWipe
 
 #: Largest TCP move per control step (m): 0.18 m/s at 30 Hz.
 FAST = 0.006
@@ -254,7 +255,11 @@ class WipeExpert(_Expert):
                 self._tcp[2] = max(self._tcp[2], actual - 5e-4)
             step = float(np.clip((target_f - force) * 2e-4, -5e-4, 5e-4))
             return float(self._tcp[2] - step)
-        goal = self._contact_z + self.blind_offset
+        # The fixed depth below the surface a camera shows, which curves on a vase.
+        task = self.station.task
+        assert isinstance(task, Wipe)
+        seen = task.seen_surface_height(self._tcp[0]) - task.seen_surface_height(self._contact_x)
+        goal = self._contact_z + seen + self.blind_offset
         return float(self._tcp[2] + np.clip(goal - self._tcp[2], -5e-4, 5e-4))
 
     def __call__(self, obs: Observation) -> np.ndarray:
@@ -267,8 +272,8 @@ class WipeExpert(_Expert):
         stain = task.stain_xy()
         x0, x1 = stain[0] - task.STAIN[0], stain[0] + task.STAIN[0]
         bottom = task.sponge_position(st.data)[2] - task.SPONGE[2]
-        # The nominal board (what a camera shows at its resolution), not the hidden one.
-        gap = bottom - task.NOMINAL_TOP
+        # The nominal surface (what a camera shows at its resolution), not the hidden one.
+        gap = bottom - task.seen_surface_height(self._tcp[0])
         clear = self.clearance(task)
         if self._phase == "start":
             self._start_z = float(self._tcp[2])
@@ -283,8 +288,10 @@ class WipeExpert(_Expert):
             # sponge's height below the TCP as the arm is now (the commanded TCP leads it by
             # up to 12 mm after the approach).
             below_tcp = float(st.data.site_xpos[st.scene.tcp_site][2]) - bottom
-            if self._goto([*self._tcp[:2], task.NOMINAL_TOP + below_tcp + clear], SLOW):
+            seen = task.seen_surface_height(self._tcp[0])
+            if self._goto([*self._tcp[:2], seen + below_tcp + clear], SLOW):
                 self._contact_z = float(self._tcp[2]) - clear
+                self._contact_x = float(self._tcp[0])
                 self._set("settle")
         elif self._phase == "settle":
             # Let the arm catch up with its target before touching down.
@@ -316,6 +323,12 @@ class WipeExpert(_Expert):
         delta = np.asarray(end) - self._tcp[:2]
         dist = float(np.linalg.norm(delta))
         xy = self._tcp[:2] + (delta if dist <= self.STROKE else delta * self.STROKE / dist)
+        # Follow the surface a camera shows (flat on a board, curved on a vase), then the
+        # force (with touch) or the fixed depth (blind) on top of it.
+        task = self.station.task
+        assert isinstance(task, Wipe)
+        self._tcp[2] += task.seen_surface_height(xy[0]) - task.seen_surface_height(self._tcp[0])
+        self._tcp[:2] = xy  # before the depth step: the blind goal reads the TCP's x
         self._goto([*xy, self._depth_step(target_f)], 1.0)
         if dist <= self.STROKE:
             self._row += 1
@@ -323,6 +336,17 @@ class WipeExpert(_Expert):
                 self._set("lift")
             else:
                 self._set("shift" if self._row % 2 else "stroke")
+
+
+class VaseExpert(WipeExpert):
+    """:class:`WipeExpert` on a vase (:class:`~tactile_zoo.sim.vase.VaseWipe`): its strokes
+    follow the curve a camera shows, and run past the stain by the sponge's half-length, since
+    a flat sponge touches a convex vase only along its edge nearest the crown."""
+
+    OVERRUN = 0.013
+    #: The touch expert's stroke target less the curve and the hidden height, over seeds 0-5:
+    #: -0.00252 to -0.00256 (std 0.7 mm along a stroke, as the contact tilts over the curve).
+    blind_offset = -0.00254
 
 
 # ---------------------------------------------------------------- Insertion (issue 22)
@@ -496,6 +520,8 @@ def make_expert(station: SimStation, *, touch: bool = True) -> Any:
         return SqueezeExpert(station, touch=touch)
     if isinstance(station.task, PressHold):
         return PressExpert(station, touch=touch)
+    if isinstance(station.task, VaseWipe):
+        return VaseExpert(station, touch=touch)
     if isinstance(station.task, Wipe):
         return WipeExpert(station, touch=touch)
     if isinstance(station.task, Insertion):

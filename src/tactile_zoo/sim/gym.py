@@ -19,8 +19,8 @@ import numpy as np
 from ..constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PREFIX
 from ..data.actions import check_action_mode, to_absolute
 from ._gl import SIM_EXTRA_HINT
+from .catalog import SIM_TASKS
 from .env import SimStation
-from .tasks import SIM_TASKS
 
 #: Environment ids registered by :func:`register`.
 ENV_IDS = tuple(f"tactile_zoo/{name}-v0" for name in SIM_TASKS)

@@ -31,7 +31,6 @@ from ._gl import import_mujoco
 from .physics import GelTouch, contact_normal
 from .scene import GEL_HALF, TABLE_CENTRE, Scene
 from .task_base import GRIP_STEPS, Task, _free_joint_qpos
-from .tasks import SIM_TASKS
 
 
 @dataclass
@@ -238,8 +237,3 @@ class Insertion(Task):
                 "inserted": float(inserted),
             }
             self._mark("task_termination", inserted and released and clear)
-
-
-# Registered from here (tasks.py cannot import this module: it imports tasks.py);
-# tactile_zoo.sim.env imports this module, so every station knows the task.
-SIM_TASKS[Insertion.name] = Insertion

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import argparse
 
-#: The names of :data:`~.tasks.SIM_TASKS`, which imports numpy and the scene: the parser's
+#: The names of :data:`~.catalog.SIM_TASKS`, which imports numpy and the scene: the parser's
 #: ``--task`` choices (tests/sim/test_options.py keeps the two equal).
-SIM_TASK_NAMES = ("Insertion", "PressHold", "TouchSqueeze", "Wipe")
+SIM_TASK_NAMES = ("Insertion", "PressHold", "TouchSqueeze", "VaseWipe", "Wipe")
 
 
 def add_task_argument(parser: argparse.ArgumentParser) -> None:

@@ -39,12 +39,12 @@ import numpy as np
 
 from ..rollout.process import LIBFRANKA_ROBOT_PORT, server_process
 from ._gl import SIM_EXTRA_HINT, import_mujoco
+from .catalog import SIM_TASKS, make_task
 from .env import SimStation
 from .options import add_serve_arguments
 from .physics import gel_touch
 from .scene import CONTROL_HZ
 from .task_base import Task
-from .tasks import SIM_TASKS, make_task
 
 #: Prefix of the child's status lines on stdout (each followed by one JSON object).
 STATUS_PREFIX = "tactile_zoo.sim.server "
@@ -138,7 +138,7 @@ def serve(
     process of :class:`SimServer`; ``tactile-zoo sim serve``).
 
     Args:
-        task: Task name (:data:`~tactile_zoo.sim.tasks.SIM_TASKS`).
+        task: Task name (:data:`~tactile_zoo.sim.catalog.SIM_TASKS`).
         host: Loopback address to bind (robot port 1337, gripper 1338).
         seed: The episode's seed (object placement, hidden parameters).
         realtime: Real-time factor of franky-sim's loop (1.0: paced at real time).
@@ -194,7 +194,7 @@ class SimServer:
             server.wait_for(lambda s: s["stages"]["grasp"])
 
     Args:
-        task: Task name (:data:`~tactile_zoo.sim.tasks.SIM_TASKS`).
+        task: Task name (:data:`~tactile_zoo.sim.catalog.SIM_TASKS`).
         host: Loopback address for the robot (one per server; other processes may hold
             ``127.0.0.x``: pick a block of your own).
         seed: The episode's seed.

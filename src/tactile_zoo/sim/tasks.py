@@ -4,7 +4,9 @@ Each task hides a parameter that decides the outcome and that no camera can see 
 contact (:attr:`Task.hidden`): a stiffness in :class:`TouchSqueeze` and :class:`PressHold` (two
 objects that look the same need different squeezes or presses), the board's height in
 :class:`Wipe` (board wiping: the cameras show where the stain is, the press must stay in a force
-window while wiping, on a board a few mm higher or lower than it looks). How far each reaches
+window while wiping, on a board a few mm higher or lower than it looks) and its curved form,
+:class:`~tactile_zoo.sim.vase.VaseWipe`; the in-hand offset of
+:class:`~tactile_zoo.sim.insertion.Insertion`'s plug. How far each reaches
 a policy outside touch is measured by :mod:`tactile_zoo.sim.audit` and
 :mod:`tactile_zoo.sim.baselines` (docs/sim.md). A task tracks its stages step by step, so every
 rollout yields stage-wise outcomes:
@@ -21,7 +23,7 @@ Thresholds were calibrated in this simulator (its friction is about 3x below nom
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -401,6 +403,9 @@ class Wipe(Task):
                     contype=0,
                     conaffinity=0,
                 )
+        self._add_sponge(spec)
+
+    def _add_sponge(self, spec: Any) -> None:
         _add_free_box(
             spec,
             "sponge",
@@ -415,6 +420,10 @@ class Wipe(Task):
         mj, m = import_mujoco(), scene.model
         self._board = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "board"))
         self._board_mocap = int(m.body_mocapid[mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "board")])
+        self._bind_sponge_and_stain(scene)
+
+    def _bind_sponge_and_stain(self, scene: Scene) -> None:
+        mj, m = import_mujoco(), scene.model
         self._sponge_body = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "sponge"))
         self._sponge = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "sponge"))
         self._sponge_qadr = _free_joint_qpos(m, self._sponge_body)
@@ -463,6 +472,16 @@ class Wipe(Task):
         """The stain's centre on the board (what the cameras show)."""
         return self._stain_xy.copy()
 
+    def seen_surface_height(self, x: float) -> float:
+        """The height (m) at which a sponge centred at world ``x`` first touches the surface,
+        as a camera sees it: the nominal board top (the hidden offset left out)."""
+        return self.NOMINAL_TOP
+
+    def _under(self, sponge: np.ndarray) -> np.ndarray:
+        """Which stain patches the sponge at ``sponge`` (world xyz) wipes when it presses."""
+        rel = np.abs(self._cell_xy + self._stain_xy - sponge[:2])
+        return (rel[:, 0] <= self.SPONGE[0]) & (rel[:, 1] <= self.SPONGE[1])
+
     def sponge_position(self, data: Any) -> np.ndarray:
         return data.xpos[self._sponge_body].copy()
 
@@ -483,8 +502,7 @@ class Wipe(Task):
         force = self.board_force(scene, data)
         self._max_force = max(self._max_force, force)
         bottom_z = sponge[2] - self.SPONGE[2]
-        rel = np.abs(self._cell_xy + self._stain_xy - sponge[:2])
-        under = (rel[:, 0] <= self.SPONGE[0]) & (rel[:, 1] <= self.SPONGE[1])
+        under = self._under(sponge)
         stain_extent = np.asarray(self.STAIN) + np.asarray(self.SPONGE[:2])
         over = bool((np.abs(sponge[:2] - self._stain_xy) <= stain_extent).all())
         if in_hand and self.window[0] <= force <= self.window[1]:
@@ -500,54 +518,3 @@ class Wipe(Task):
             self.info = {"wiped": self.wiped_fraction, "max_force": self._max_force}
             ok = in_hand and force < 0.1 and self._max_force <= self.crush
             self._mark("task_termination", ok)
-
-
-#: Task name -> class.
-SIM_TASKS: dict[str, type[Task]] = {
-    "TouchSqueeze": TouchSqueeze,
-    "PressHold": PressHold,
-    "Wipe": Wipe,
-}
-
-
-def make_task(name: str, /, **options: float | tuple[float, ...]) -> Task:
-    """A fresh task by name (:data:`SIM_TASKS`), with ``options`` for its numeric settings.
-
-    Args:
-        name: A key of :data:`SIM_TASKS`.
-        options: Settings of the task's dataclass, e.g. ``jitter=0.0`` (Insertion's port fixed,
-            as on the paper's robot) or ``window=(5.0, 7.0)``; a number replaces a number, a
-            tuple a tuple of the same length.
-
-    Raises:
-        KeyError: an unknown task.
-        ValueError: an option the task does not have, or of another kind than its default.
-    """
-    if name not in SIM_TASKS:
-        raise KeyError(f"unknown sim task {name!r}; known: {sorted(SIM_TASKS)}")
-    cls = SIM_TASKS[name]
-    if not options:
-        return cls()
-    default_task = cls()
-    defaults = {f.name: getattr(default_task, f.name) for f in fields(cls) if f.init}
-    settable = sorted(k for k, v in defaults.items() if _numeric(v))
-    checked: dict[str, Any] = {}
-    for key, value in options.items():
-        if key not in settable:
-            raise ValueError(f"{name} has no setting {key!r}; its numeric settings: {settable}")
-        default = defaults[key]
-        if isinstance(default, tuple) != isinstance(value, tuple) or (
-            isinstance(value, tuple) and len(value) != len(default)
-        ):
-            raise ValueError(f"{name}.{key} is {default!r}; got {value!r}, not of that shape")
-        if isinstance(default, int) and not float(value).is_integer():  # type: ignore[arg-type]
-            raise ValueError(f"{name}.{key} is a whole number ({default!r}); got {value!r}")
-        checked[key] = type(default)(value) if not isinstance(value, tuple) else tuple(value)
-    return cls(**checked)
-
-
-def _numeric(value: object) -> bool:
-    """A number (not a bool), or a tuple of numbers: what a task option may replace."""
-    if isinstance(value, tuple):
-        return bool(value) and all(_numeric(v) for v in value)
-    return isinstance(value, int | float) and not isinstance(value, bool)

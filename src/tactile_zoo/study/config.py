@@ -180,7 +180,7 @@ class TaskSpec:
     Attributes:
         name: The task's name in conditions and folders.
         episodes: Folder of ``*.hdf5`` episodes (a real-robot task; the user records them).
-        sim: A simulated task (:data:`tactile_zoo.sim.tasks.SIM_TASKS`), recorded by the study
+        sim: A simulated task (:data:`tactile_zoo.sim.catalog.SIM_TASKS`), recorded by the study
             with its scripted expert into ``data/<name>`` and evaluated closed-loop.
         record: How the simulated task is recorded.
         evaluation: How its policies are evaluated (default: the study's ``evaluation``).
@@ -203,7 +203,7 @@ class TaskSpec:
                 field="episodes",
             )
         if self.sim is not None:
-            from ..sim.tasks import SIM_TASKS
+            from ..sim.catalog import SIM_TASKS
 
             if self.sim not in SIM_TASKS:
                 raise ConfigError(
