@@ -51,6 +51,7 @@ def policy_settings(args: argparse.Namespace) -> dict[str, Any]:
     return {
         **POLICY,
         "action_mode": args.action_mode,
+        "delta_dims": args.delta_dims,
         "chunk_size": args.chunk_size,
         "n_action_steps": args.n_action_steps,
         "temporal_ensemble_coeff": args.ensemble,
@@ -253,6 +254,13 @@ def make_parser() -> argparse.ArgumentParser:
         "blank frames: 49 for the in-hand tasks)",
     )
     parser.add_argument("--action-mode", choices=("absolute", "delta"), default="absolute")
+    parser.add_argument(
+        "--delta-dims",
+        type=int,
+        default=None,
+        help="leading action entries taken relative to the state in delta mode (default: all "
+        "but the gripper; 8 = the 7 joints and the gripper command, against the opening)",
+    )
     parser.add_argument("--chunk-size", type=int, default=POLICY["chunk_size"])
     parser.add_argument("--n-action-steps", type=int, default=POLICY["n_action_steps"])
     parser.add_argument(
