@@ -141,8 +141,11 @@ def evaluate(args: argparse.Namespace, export: str) -> dict[str, Any]:
     from tactile_zoo.stats import stage_table
 
     policy = ACTPolicy.from_pretrained(export)
-    if args.eval_ensemble is not None:  # how chunks are executed, not what is predicted
+    # How chunks are executed, not what is predicted.
+    if args.eval_ensemble is not None:
         policy.set_execution(ensemble=args.eval_ensemble)
+    elif args.eval_n_action_steps is not None:
+        policy.set_execution(n_action_steps=args.eval_n_action_steps)
 
     station = SimStation(
         build_task(args),
@@ -274,6 +277,14 @@ def make_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="COEFF",
         help="evaluate with temporal ensembling at this coefficient (the paper's insertion: 0.1)",
+    )
+    parser.add_argument(
+        "--eval-n-action-steps",
+        type=int,
+        default=None,
+        metavar="K",
+        help="evaluate without ensembling, a forward every K steps executing the chunk's first K "
+        "actions (1: react at every step); ignored with --eval-ensemble",
     )
     parser.add_argument(
         "--reuse-models",
