@@ -27,7 +27,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-TIMESTEP = 1.0 / 510.0  # tactile_zoo.sim.scene.TIMESTEP (30 Hz control, 17 substeps)
+from tactile_zoo.sim.scene import TIMESTEP  # the scene's (30 Hz control, 17 substeps)
 
 
 def model_xml(turns: float, lead: float) -> str:

@@ -128,13 +128,14 @@ def _add_free_box(
     body.add_geom(name=name, type=mj.mjtGeom.mjGEOM_BOX, size=list(half), **geom)
 
 
-def _shrink_box(model: Any, geom: int, axis: int, half: float, compiled: float) -> None:
-    """Set box ``geom``'s half-extent along ``axis`` to ``half``, at most its ``compiled`` one:
-    the collision phases' bounding volumes (the body's included) keep the compiled size, which
-    still contains a smaller box but would hide the contacts of a larger one."""
-    if half > compiled + 1e-12:
-        raise ValueError(f"_shrink_box: {half} exceeds the compiled half-extent {compiled}")
-    model.geom_size[geom, axis] = half
+def _shrink_geom(model: Any, geom: int, axis: int, size: float, compiled: float) -> None:
+    """Set entry ``axis`` of ``geom``'s size (a box's half-extent, a cylinder's radius) to
+    ``size``, at most its ``compiled`` one: the collision phases' bounding volumes (the body's
+    included) keep the compiled size, which still contains a smaller geom but would hide the
+    contacts of a larger one."""
+    if size > compiled + 1e-12:
+        raise ValueError(f"_shrink_geom: {size} exceeds the compiled size {compiled}")
+    model.geom_size[geom, axis] = size
 
 
 def _free_joint_qpos(model: Any, body: int) -> int:

@@ -36,7 +36,7 @@ from .task_base import (
     Task,
     _add_free_box,
     _free_joint_qpos,
-    _shrink_box,
+    _shrink_geom,
 )
 from .task_base import (
     STAGES as STAGES,  # the stage names, read from here by the tests and benchmarks
@@ -100,7 +100,7 @@ class TouchSqueeze(Task):
     def add_objects(self, spec: Any) -> None:
         mj = import_mujoco()
         cx, _, cz = self.CORE
-        # Compiled at the widest: each episode only shrinks it (_shrink_box).
+        # Compiled at the widest: each episode only shrinks it (_shrink_geom).
         cy = self.half_width[1]
         body = spec.worldbody.add_body(name="block", pos=[*self.HOME_XY, cz])
         body.add_freejoint(name="block_free")
@@ -161,7 +161,7 @@ class TouchSqueeze(Task):
         xy = np.asarray(self.HOME_XY) + rng.uniform(-self.jitter, self.jitter, size=2)
         data.qpos[self._qadr : self._qadr + 7] = [*xy, self.CORE[2], 1, 0, 0, 0]
         half = float(rng.uniform(*self.half_width))
-        _shrink_box(m, self._core, 1, half, self.half_width[1])
+        _shrink_geom(m, self._core, 1, half, self.half_width[1])
         for body, sign in zip(self._plate_bodies, (1.0, -1.0), strict=True):
             m.body_pos[body, 1] = sign * (half + self.PLATE)
         self.rest_width = 2 * (half + 2 * self.PLATE)
@@ -371,6 +371,8 @@ class Wipe(Task):
     CELLS = (6, 5)
     STAIN = (0.018, 0.015)
     STAIN_RGBA = (0.35, 0.2, 0.1, 1.0)
+    #: The name of the surface's body and geom.
+    SURFACE = "board"
 
     def add_objects(self, spec: Any) -> None:
         mj = import_mujoco()
@@ -380,32 +382,52 @@ class Wipe(Task):
         # bounds). It is thicker than any height it is raised to, so it always stands in the
         # table, with its visible part as high as its top.
         board = spec.worldbody.add_body(
-            name="board", pos=[*self.BOARD_XY, self.NOMINAL_TOP - bz], mocap=True
+            name=self.SURFACE, pos=[*self.BOARD_XY, self.NOMINAL_TOP - bz], mocap=True
         )
         board.add_geom(
-            name="board",
+            name=self.SURFACE,
             type=mj.mjtGeom.mjGEOM_BOX,
             size=[bx, by, bz],
             rgba=[0.92, 0.92, 0.9, 1],
             friction=[0.2, 0.005, 0.0001],
         )
-        stain = spec.worldbody.add_body(name="stain", pos=[*self.BOARD_XY, 2 * bz], mocap=True)
+        self._add_stain_and_sponge(spec, [*self.BOARD_XY, 2 * bz], self._flat_cells())
+
+    def _flat_cells(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Each stain patch's position and orientation in the stain's frame, flat on the board
+        (patch ``(i, j)`` at ``i * ny + j``)."""
         nx, ny = self.CELLS
         hx, hy = self.STAIN[0] / nx, self.STAIN[1] / ny
-        for i in range(nx):
-            for j in range(ny):
-                stain.add_geom(
-                    name=f"stain_{i}_{j}",
-                    type=mj.mjtGeom.mjGEOM_BOX,
-                    size=[hx, hy, 0.0005],
-                    pos=[-self.STAIN[0] + (2 * i + 1) * hx, -self.STAIN[1] + (2 * j + 1) * hy, 0],
-                    rgba=list(self.STAIN_RGBA),
-                    contype=0,
-                    conaffinity=0,
-                )
-        self._add_sponge(spec)
+        return [
+            (
+                np.array([-self.STAIN[0] + (2 * i + 1) * hx, -self.STAIN[1] + (2 * j + 1) * hy, 0]),
+                np.array([1.0, 0.0, 0.0, 0.0]),
+            )
+            for i in range(nx)
+            for j in range(ny)
+        ]
 
-    def _add_sponge(self, spec: Any) -> None:
+    def _add_stain_and_sponge(
+        self, spec: Any, pos: list[float], cells: list[tuple[np.ndarray, np.ndarray]]
+    ) -> None:
+        """The stain (a mocap body at ``pos`` with a patch at each of ``cells``' poses) and the
+        free sponge."""
+        mj = import_mujoco()
+        stain = spec.worldbody.add_body(name="stain", pos=pos, mocap=True)
+        nx, ny = self.CELLS
+        hx, hy = self.STAIN[0] / nx, self.STAIN[1] / ny
+        for k, (cell_pos, cell_quat) in enumerate(cells):
+            i, j = divmod(k, ny)
+            stain.add_geom(
+                name=f"stain_{i}_{j}",
+                type=mj.mjtGeom.mjGEOM_BOX,
+                size=[hx, hy, 0.0005],
+                pos=list(cell_pos),
+                quat=list(cell_quat),
+                rgba=list(self.STAIN_RGBA),
+                contype=0,
+                conaffinity=0,
+            )
         _add_free_box(
             spec,
             "sponge",
@@ -418,12 +440,9 @@ class Wipe(Task):
 
     def bind(self, scene: Scene) -> None:
         mj, m = import_mujoco(), scene.model
-        self._board = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "board"))
-        self._board_mocap = int(m.body_mocapid[mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "board")])
-        self._bind_sponge_and_stain(scene)
-
-    def _bind_sponge_and_stain(self, scene: Scene) -> None:
-        mj, m = import_mujoco(), scene.model
+        surface = self.SURFACE
+        self._board = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, surface))
+        self._board_mocap = int(m.body_mocapid[mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, surface)])
         self._sponge_body = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "sponge"))
         self._sponge = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "sponge"))
         self._sponge_qadr = _free_joint_qpos(m, self._sponge_body)
@@ -448,13 +467,17 @@ class Wipe(Task):
         data.mocap_pos[self._board_mocap] = [*self.BOARD_XY, self.board_top - self.BOARD[2]]
         xy = np.asarray(self.BOARD_XY) + rng.uniform(-self.jitter, self.jitter, size=2)
         data.mocap_pos[self._mocap] = [*xy, self.board_top]
-        m.geom_rgba[self._cells] = self.STAIN_RGBA
-        self._wiped = np.zeros(len(self._cells), dtype=bool)
+        self._restore_stain(m, xy)
         self.params = {
             "stain_x": float(xy[0]),
             "stain_y": float(xy[1]),
             "board_height": self.board_top,
         }
+
+    def _restore_stain(self, model: Any, xy: np.ndarray) -> None:
+        """A new episode's stain, centred at ``xy``: every patch drawn and unwiped."""
+        model.geom_rgba[self._cells] = self.STAIN_RGBA
+        self._wiped = np.zeros(len(self._cells), dtype=bool)
         self._stain_xy = xy
         self._max_force = 0.0
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from ._gl import import_mujoco
 from .scene import TABLE_CENTRE, Scene
-from .task_base import Task
+from .task_base import Task, _shrink_geom
 from .tasks import Wipe
 
 
@@ -54,6 +54,7 @@ class VaseWipe(Wipe):
 
     #: The crown's nominal height above the table (m): the vase shows this much of itself.
     NOMINAL_TOP = 0.02
+    SURFACE = "vase"
     #: Half-length of the vase along its axis (world y) (m).
     HALF_LENGTH = 0.06
     #: Where the vase's crown lies on the table (world xy).
@@ -71,36 +72,19 @@ class VaseWipe(Wipe):
         # keep the compiled bounds, which contain a smaller cylinder).
         r = self.radius[1]
         vase = spec.worldbody.add_body(
-            name="vase", pos=[*self.BOARD_XY, self.NOMINAL_TOP - r], mocap=True
+            name=self.SURFACE, pos=[*self.BOARD_XY, self.NOMINAL_TOP - r], mocap=True
         )
         vase.add_geom(
-            name="vase",
+            name=self.SURFACE,
             type=mj.mjtGeom.mjGEOM_CYLINDER,
             size=[r, self.HALF_LENGTH, 0],
             quat=[np.sqrt(0.5), np.sqrt(0.5), 0, 0],  # its axis along world y
             rgba=[0.55, 0.7, 0.85, 1],
             friction=[0.2, 0.005, 0.0001],
         )
-        stain = spec.worldbody.add_body(
-            name="stain", pos=[*self.BOARD_XY, self.NOMINAL_TOP - r], mocap=True
-        )
-        nx, ny = self.CELLS
-        hx, hy = self.STAIN[0] / nx, self.STAIN[1] / ny
-        # Compiled where the largest vase puts them, off the body's frame: a geom compiled in
-        # its body's frame is drawn there whatever its position is set to later.
-        for k, (pos, quat) in enumerate(self._on_curve(r)):
-            i, j = divmod(k, ny)
-            stain.add_geom(
-                name=f"stain_{i}_{j}",
-                type=mj.mjtGeom.mjGEOM_BOX,
-                size=[hx, hy, 0.0005],
-                pos=list(pos),
-                quat=list(quat),
-                rgba=list(self.STAIN_RGBA),
-                contype=0,
-                conaffinity=0,
-            )
-        self._add_sponge(spec)
+        # The patches compiled where the largest vase puts them, off the body's frame: a geom
+        # compiled in its body's frame is drawn there whatever its position is set to later.
+        self._add_stain_and_sponge(spec, [*self.BOARD_XY, self.NOMINAL_TOP - r], self._on_curve(r))
 
     def _on_curve(self, r: float) -> list[tuple[np.ndarray, np.ndarray]]:
         """Each patch's position and orientation on a vase of radius ``r``, relative to its
@@ -116,12 +100,6 @@ class VaseWipe(Wipe):
                 placed.append((pos, np.array([np.cos(angle / 2), 0, np.sin(angle / 2), 0])))
         return placed
 
-    def bind(self, scene: Scene) -> None:
-        mj, m = import_mujoco(), scene.model
-        self._bind_sponge_and_stain(scene)
-        self._board = int(mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "vase"))
-        self._board_mocap = int(m.body_mocapid[mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "vase")])
-
     #: This episode's vase radius (m; a camera sees it).
     vase_radius: float = field(init=False, default=0.06)
 
@@ -129,11 +107,9 @@ class VaseWipe(Wipe):
         Task.reset(self, scene, data, rng)  # not Wipe's: the vase places its own
         m = scene.model
         r = float(rng.uniform(*self.radius))
-        if r > self.radius[1] + 1e-12:
-            raise ValueError(f"VaseWipe: radius {r} exceeds the compiled {self.radius[1]}")
         self.vase_radius = r
         self.board_top = self.NOMINAL_TOP + float(rng.uniform(*self.height))
-        m.geom_size[self._board, 0] = r
+        _shrink_geom(m, self._board, 0, r, self.radius[1])
         centre = [*self.BOARD_XY, self.board_top - r]
         data.mocap_pos[self._board_mocap] = centre
         y = self.BOARD_XY[1] + float(rng.uniform(-self.jitter, self.jitter))
@@ -141,15 +117,12 @@ class VaseWipe(Wipe):
         for g, (pos, quat) in zip(self._cells, self._on_curve(r), strict=True):
             m.geom_pos[g], m.geom_quat[g] = pos, quat
         self._cell_xy = m.geom_pos[self._cells, :2].copy()
-        m.geom_rgba[self._cells] = self.STAIN_RGBA
-        self._wiped = np.zeros(len(self._cells), dtype=bool)
-        self._stain_xy = np.array([self.BOARD_XY[0], y])
+        self._restore_stain(m, np.array([self.BOARD_XY[0], y]))
         self.params = {
             "stain_y": y,
             "vase_radius": r,
             "vase_height": self.board_top,
         }
-        self._max_force = 0.0
 
     def seen_surface_height(self, x: float) -> float:
         """The height (m) at which a flat sponge centred at world ``x`` first touches the vase,
