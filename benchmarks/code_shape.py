@@ -9,7 +9,8 @@ under ``src/tactile_zoo``, the largest class and the largest function (lines, ``
 and the build walk of ``training/act.py``: ``config`` followed from ``build_policy``
 (``make_policy``) through every ``tactile_zoo`` function it is passed to (an argument naming
 it or a local derived from it; calls resolved statically through each module's imports), the
-modules in the order the walk enters them, and each module it enters more than once.
+modules in the order the walk enters them, each module it enters more than once, and the
+back-and-forths (a module entered again while the walk is still inside it, ``a -> b -> a``).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ class Shape:
     largest_function: tuple[int, str] = (0, "")
     walk: list[str] = field(default_factory=list)
     revisits: dict[str, int] = field(default_factory=dict)
+    back_and_forth: list[str] = field(default_factory=list)
 
 
 def _span(node: ast.AST) -> int:
@@ -113,19 +115,27 @@ def _tracked(node: ast.FunctionDef | ast.AsyncFunctionDef) -> set[str]:
 
 def walk(
     trees: dict[str, ast.Module], module: str, function: str
-) -> tuple[list[str], dict[str, int]]:
+) -> tuple[list[str], dict[str, int], list[str]]:
     """Follow the value given to ``module.function`` through the calls it is passed to (an
     argument naming it or a local derived from it), depth first. Returns the modules in the
-    order the walk enters them and, per module entered more than once, how many times."""
+    order the walk enters them; per module entered more than once, how many times (a module
+    reached from two callers, or one caller reaching two of its names, counts each entry);
+    and the back-and-forths: ``a -> b -> a`` chains, where a module is entered again while
+    it is still on the call stack (the ping-pong between two modules that issue 26 named)."""
     order: list[str] = []
+    back_and_forth: list[str] = []
     done: set[tuple[str, str]] = set()
 
-    def visit(mod: str, fn: str, caller: str | None) -> None:
+    def visit(mod: str, fn: str, caller: str | None, stack: tuple[str, ...]) -> None:
         if (mod, fn) in done:
             return
         done.add((mod, fn))
         if mod != caller:
             order.append(mod)
+            if mod in stack:
+                chain = stack[stack.index(mod) :] + (mod,)
+                back_and_forth.append(" -> ".join(short(m) for m in chain))
+            stack = (*stack, mod)
         tree = trees[mod]
         node = _functions(tree).get(fn)
         if node is None:  # a class: its __init__
@@ -145,11 +155,11 @@ def walk(
                 continue
             resolved = _resolve(*imports.get(call.func.id, (mod, call.func.id)), trees)
             if resolved is not None and resolved[0].startswith("tactile_zoo"):
-                visit(*resolved, mod)
+                visit(*resolved, mod, stack)
 
-    visit(module, function, None)
+    visit(module, function, None, ())
     counts = Counter(order)
-    return order, {m: n for m, n in counts.items() if n > 1}
+    return order, {m: n for m, n in counts.items() if n > 1}, back_and_forth
 
 
 def shape(rev: str) -> Shape:
@@ -170,7 +180,9 @@ def shape(rev: str) -> Shape:
                 )
     act = trees["tactile_zoo.training.act"]
     root = next(name for name in WALK_ROOTS if name in _functions(act))
-    result.walk, result.revisits = walk(trees, "tactile_zoo.training.act", root)
+    result.walk, result.revisits, result.back_and_forth = walk(
+        trees, "tactile_zoo.training.act", root
+    )
     return result
 
 
@@ -191,6 +203,8 @@ def main(argv: list[str] | None = None) -> int:
             f"  build walk: {' -> '.join(short(m) for m in s.walk)}\n"
             f"  modules entered more than once: "
             f"{ {short(m): n for m, n in s.revisits.items()} or 'none' }\n"
+            f"  back-and-forths (a module entered again from below itself): "
+            f"{'; '.join(s.back_and_forth) or 'none'}\n"
         )
     return 0
 

@@ -42,7 +42,7 @@ from .hub import (
     saved_component_config,
     set_config_builder,
 )
-from .hub.config_check import check_fields
+from .hub.config_check import check_kwargs
 from .protocols import Fusion, TactileEncoder, check_encoder, check_fusion
 from .validation import unknown_field_error
 
@@ -348,17 +348,17 @@ def _builder_arguments(
     if unknown:
         raise unknown_field_error(f"{registry.kind} {entry.name!r}", unknown, known or ())
     saved = (
-        saved_component_config(checkpoint, registry.kind, entry.name)
+        saved_component_config(
+            checkpoint,
+            registry.kind,
+            entry.name,
+            arguments=known,
+            config_class=entry.config_class(),
+        )
         if checkpoint is not None
         else None
     )
-    if saved is None:
-        return dict(overrides)
-    try:
-        _checked_kwargs(registry, entry.name, saved["kwargs"])
-    except CheckpointFormatError as err:
-        raise CheckpointFormatError(f"{checkpoint}: {err}") from err
-    return {**saved["kwargs"], **overrides}
+    return dict(overrides) if saved is None else {**saved["kwargs"], **overrides}
 
 
 def _load_weights(
@@ -485,17 +485,9 @@ def from_pretrained(
 
 
 def _checked_kwargs(registry: Registry, name: str, kwargs: dict[str, Any]) -> dict[str, Any]:
-    """A config.json's ``kwargs`` for ``name``: unknown ones refused, each known one checked
-    against its declared type (``CheckpointFormatError`` naming the field)."""
+    """A config.json's ``kwargs`` for ``name``, checked (:func:`.hub.config_check.check_kwargs`)."""
     entry = registry.get(name)
-    known = entry.arguments()
-    unknown = set(kwargs) - set(known or kwargs)
-    if unknown:
-        raise CheckpointFormatError(str(unknown_field_error("kwargs", unknown, known or ())))
-    config = entry.config_class()
-    if config is not None and dataclasses.is_dataclass(config):
-        fields = {f.name for f in dataclasses.fields(config)}
-        check_fields(config, {k: v for k, v in kwargs.items() if k in fields}, "kwargs")
+    check_kwargs(kwargs, entry.arguments(), entry.config_class())
     return kwargs
 
 

@@ -3,14 +3,16 @@
 Every check raises ``TypeError`` (wrong type or dtype) or ``ValueError`` (wrong shape or
 value) with a message that says what was expected and what arrived, so a bad input never
 surfaces as a shape error from deep inside torch. Two helpers build messages for their callers
-instead: :func:`unknown_field_error` (the did-you-mean error of configs and builder arguments)
-and :func:`background_contact_message` (a warning text for a contaminated tactile background).
+instead: :func:`unknown_field_error` (the did-you-mean error of configs and builder arguments),
+:func:`close_paths_hint` (the did-you-mean of a missing path) and
+:func:`background_contact_message` (a warning text for a contaminated tactile background).
 """
 
 from __future__ import annotations
 
 import difflib
 from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PREFIX
@@ -44,6 +46,20 @@ def unknown_field_error(
         parts.append(f"{prefix + name!r}{hint}")
     names = ", ".join(prefix + k for k in known)
     return ValueError(f"{owner}: unknown field {', '.join(parts)}; known: {names}")
+
+
+def close_paths_hint(path: str | Path) -> str:
+    """``"; data has 'episodes', 'episodes_old'"``: the names in the deepest existing folder
+    above the missing ``path`` that come closest to its missing part, or ``""``."""
+    path = Path(path).expanduser()
+    parent = next((p for p in path.parents if p.is_dir()), None)
+    if parent is None:
+        return ""
+    names = sorted(p.name for p in parent.iterdir())
+    missing = path.parts[len(parent.parts)]
+    close = difflib.get_close_matches(missing, names, n=3, cutoff=0.5)
+    where = str(parent) if str(parent) != "." else "the current folder"
+    return f"; {where} has {', '.join(repr(c) for c in close)}" if close else ""
 
 
 def check_tensor(x: object, name: str) -> torch.Tensor:

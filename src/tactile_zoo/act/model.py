@@ -32,7 +32,7 @@ import torch
 from torch import nn
 
 from ..constants import ACTION_KEY, ACTION_PAD_KEY, CAMERA_PREFIX, STATE_KEY, TACTILE_PREFIX
-from ..data.actions import resolve_delta_dims
+from ..data.actions import delta_entries
 from ..layers.pos_embed import sine_1d
 from ..observation import ObservationEncoder
 from ..validation import (
@@ -107,10 +107,8 @@ class ACT(nn.Module):
         self.action_dim = action_dim
         self.state_dim = state_dim
         #: Leading action entries predicted relative to the state (0: absolute actions).
-        self.delta_dims = (
-            resolve_delta_dims(config.delta_dims, action_dim, state_dim)
-            if config.action_mode == "delta"
-            else 0
+        self.delta_dims = delta_entries(
+            config.action_mode, config.delta_dims, action_dim, state_dim
         )
         self.obs_encoder = obs_encoder
         d, k = config.dim_model, config.chunk_size

@@ -58,6 +58,19 @@ def resolve_delta_dims(delta_dims: int | None, action_dim: int, state_dim: int) 
     return n
 
 
+def delta_entries(
+    action_mode: object, delta_dims: int | None, action_dim: int, state_dim: int
+) -> int:
+    """The leading action entries taken relative to the state for ``action_mode``: 0 in
+    ``"absolute"`` mode, :func:`resolve_delta_dims` in ``"delta"`` mode.
+
+    Raises:
+        ValueError: an unknown mode, or a count out of range (as :func:`resolve_delta_dims`).
+    """
+    mode = check_action_mode(action_mode)
+    return resolve_delta_dims(delta_dims, action_dim, state_dim) if mode == "delta" else 0
+
+
 def to_delta(action: ArrayT, state: ArrayT, delta_dims: int) -> ArrayT:
     """Absolute chunk ``(..., k, A)`` -> relative to ``state`` ``(..., S)`` on the first
     ``delta_dims`` entries (the others are unchanged); returns a new array."""

@@ -47,7 +47,7 @@ from ..constants import (
     TACTILE_PREFIX,
 )
 from ..validation import background_contact_message
-from .actions import check_action_mode, chunk_moments, resolve_delta_dims, to_delta
+from .actions import chunk_moments, delta_entries, to_delta
 from .camera import camera_to_tensor
 from .episode import Episode
 from .episode_reader import (
@@ -165,7 +165,6 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
     ) -> None:
         if not isinstance(chunk_size, int) or isinstance(chunk_size, bool) or chunk_size <= 0:
             raise ValueError(f"chunk_size must be a positive int, got {chunk_size!r}")
-        self.action_mode = check_action_mode(action_mode)
         self._items = _resolve(episodes)
         self.infos: list[EpisodeInfo] = [
             _memory_info(i, it) if isinstance(it, Episode) else read_episode_info(it)
@@ -213,11 +212,8 @@ class EpisodeDataset(Dataset[dict[str, torch.Tensor]]):
         self.state_dim = first.state_dim
         self.action_dim = first.action_dim
         #: Leading action entries served relative to the state (0 in ``"absolute"`` mode).
-        self.delta_dims = (
-            resolve_delta_dims(delta_dims, self.action_dim, self.state_dim)
-            if self.action_mode == "delta"
-            else 0
-        )
+        self.delta_dims = delta_entries(action_mode, delta_dims, self.action_dim, self.state_dim)
+        self.action_mode = str(action_mode)
         self.fps = first.fps
         self.tasks = [info.task for info in self.infos]
         self._qpos: list[np.ndarray] = []

@@ -222,7 +222,7 @@ def list_episodes(root: str | Path) -> list[Path]:
     """Episode files directly under ``root``, sorted by name (``*.hdf5``; partial files excluded)."""
     root = Path(root)
     if not root.is_dir():
-        from ..hub.download import close_paths_hint
+        from ..validation import close_paths_hint
 
         raise FileNotFoundError(f"episode folder not found: {root}{close_paths_hint(root)}")
     return sorted(p for p in root.glob(f"*{EPISODE_SUFFIX}") if p.is_file())

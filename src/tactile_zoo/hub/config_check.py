@@ -14,7 +14,9 @@ still run.
 
 from __future__ import annotations
 
+import dataclasses
 import json
+from collections.abc import Collection, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +24,7 @@ from .. import config_files
 from ..validation import unknown_field_error
 from .state_dict import CheckpointFormatError
 
-__all__ = ["check_fields", "check_value", "describe", "read_config"]
+__all__ = ["check_fields", "check_kwargs", "check_value", "describe", "read_config"]
 
 
 def describe(value: object) -> str:
@@ -56,6 +58,24 @@ def check_fields(cls: type, values: object, where: str) -> None:
         config_files.check_fields(cls, values, where, require_all=False)
     except config_files.ConfigError as err:
         raise CheckpointFormatError(str(err)) from err
+
+
+def check_kwargs(
+    kwargs: Mapping[str, Any], arguments: Collection[str] | None, config_class: type | None
+) -> None:
+    """Refuse a ``config.json``'s ``kwargs`` that its builder cannot take: a name not in
+    ``arguments`` (``None`` or empty: any name), or a value that does not fit the field of the builder's
+    config dataclass ``config_class`` (``None``: unchecked).
+
+    Raises:
+        CheckpointFormatError: naming the field.
+    """
+    unknown = set(kwargs) - set(arguments or kwargs)
+    if unknown:
+        raise CheckpointFormatError(str(unknown_field_error("kwargs", unknown, arguments or ())))
+    if config_class is not None and dataclasses.is_dataclass(config_class):
+        fields = {f.name for f in dataclasses.fields(config_class)}
+        check_fields(config_class, {k: v for k, v in kwargs.items() if k in fields}, "kwargs")
 
 
 #: The fields of a tactile_zoo ``config.json`` and their JSON types.

@@ -19,6 +19,8 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..validation import close_paths_hint
+
 logger = logging.getLogger(__name__)
 
 #: timm's prefix for an explicit hub id: ``"hf-hub:org/name"``.
@@ -95,22 +97,6 @@ def hub_repo_id(path_or_id: str | Path) -> str | None:
     if Path(path_or_id).expanduser().exists() or not _looks_like_repo_id(path_or_id):
         return None
     return None if Path(path_or_id.split("/")[0]).is_dir() else path_or_id
-
-
-def close_paths_hint(path: str | Path) -> str:
-    """``"; data has 'episodes', 'episodes_old'"``: the names in the deepest existing folder
-    above the missing ``path`` that come closest to its missing part, or ``""``."""
-    import difflib
-
-    path = Path(path).expanduser()
-    parent = next((p for p in path.parents if p.is_dir()), None)
-    if parent is None:
-        return ""
-    names = sorted(p.name for p in parent.iterdir())
-    missing = path.parts[len(parent.parts)]
-    close = difflib.get_close_matches(missing, names, n=3, cutoff=0.5)
-    where = str(parent) if str(parent) != "." else "the current folder"
-    return f"; {where} has {', '.join(repr(c) for c in close)}" if close else ""
 
 
 def missing_path_message(path_or_id: str | Path) -> str:

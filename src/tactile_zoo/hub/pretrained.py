@@ -20,7 +20,7 @@ import inspect
 import json
 import logging
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -30,7 +30,7 @@ from torch import nn
 
 from ..config_files import dataclass_hint
 from ..constants import CONFIG_NAME, WEIGHTS_NAME
-from .config_check import check_fields, read_config
+from .config_check import check_fields, check_kwargs, read_config
 from .construction import _capturing, construction, to_jsonable
 from .download import (
     HUB_PREFIX,
@@ -162,17 +162,30 @@ def check_saved_identity(saved: Mapping[str, Any], kind: str, name: str, source:
     )
 
 
-def saved_component_config(path: str | Path, kind: str, name: str) -> dict[str, Any] | None:
-    """:func:`saved_config` of ``path``, which is to be loaded as ``kind`` ``name``: ``None``
-    for anything but a saved folder (upstream checkpoints).
+def saved_component_config(
+    path: str | Path,
+    kind: str,
+    name: str,
+    *,
+    arguments: Collection[str] | None = None,
+    config_class: type | None = None,
+) -> dict[str, Any] | None:
+    """:func:`saved_config` of ``path``, which is to be loaded as ``kind`` ``name`` by a
+    builder taking ``arguments`` into ``config_class`` (:func:`.config_check.check_kwargs`):
+    ``None`` for anything but a saved folder (upstream checkpoints).
 
     Raises:
         CheckpointConfigError: the folder holds another kind or name of component.
-        CheckpointFormatError: as :func:`saved_config`.
+        CheckpointFormatError: as :func:`saved_config`; or a saved argument the builder does
+            not take, or of the wrong type (naming the folder and the field).
     """
     saved = saved_config(path)
     if saved is not None:
         check_saved_identity(saved, kind, name, str(path))
+        try:
+            check_kwargs(saved["kwargs"], arguments, config_class)
+        except CheckpointFormatError as err:
+            raise CheckpointFormatError(f"{path}: {err}") from err
     return saved
 
 
