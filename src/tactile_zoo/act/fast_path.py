@@ -253,6 +253,13 @@ class FastPathMixin(nn.Module):
 
     _default_path: DefaultPath | ReferenceCheck
 
+    def fused_for_inference(
+        self: Policy, *, channels_last: bool = True, dtype: torch.dtype | None = None
+    ) -> Policy:
+        """A checked deployment copy (folded BatchNorms, channels-last weights, opt-in bf16 /
+        fp16) for ``select_action`` / ``predict_action_chunk`` only: :func:`fused_copy`."""
+        return fused_copy(self, channels_last=channels_last, dtype=dtype)
+
     def train(self, mode: bool = True) -> FastPathMixin:
         """Switch modes (``nn.Module.train``); training mode drops the cached deployment copy."""
         if mode:

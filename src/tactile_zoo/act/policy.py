@@ -23,14 +23,13 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from ..constants import CAMERA_PREFIX
 from ..deploy.ensemble import ChunkExecution, execution_settings
 from ..hub import PretrainedMixin
 from ..observation import ObservationEncoder
 from ..registry import register_factory
 from .config import ACTConfig, PreprocessorConfig
 from .ensemble import TemporalEnsembler
-from .fast_path import DefaultPath, FastPathMixin, fused_copy
+from .fast_path import DefaultPath, FastPathMixin
 from .model import ACT
 from .preprocess import make_processors
 from .saved import policy_from_saved, saved_kwargs
@@ -50,13 +49,10 @@ class ACTPolicy(FastPathMixin, PretrainedMixin, ACT, saved_as=(KIND, "act")):
         preprocessor: Settings of :attr:`preprocessor`, the raw-observation path (tactile colour
             order, blank frames per background); saved with the policy.
 
-    The policy *is* the network (its ``forward`` is the training loss), so a saved folder keeps
-    the network's flat key names. Call ``policy.eval()`` before a rollout and :meth:`reset` at
-    every episode start; :meth:`select_action` never switches modes itself. In eval mode
-    predictions run on the deployment path (:mod:`tactile_zoo.act.fast_path`: a cached copy
-    with frozen BatchNorms folded and channels-last weights, rebuilt when the weights change,
-    checked against the plain path on its first observation); set
-    ``policy.fast_inference = False`` for the plain path.
+    The policy *is* the network (``forward`` is the training loss; a saved folder keeps its
+    flat key names). Call ``policy.eval()`` before a rollout and :meth:`reset` at each episode
+    start. Eval-mode predictions run on the checked deployment copy of
+    :mod:`tactile_zoo.act.fast_path` unless ``policy.fast_inference = False``.
     """
 
     def __init__(
@@ -78,11 +74,9 @@ class ACTPolicy(FastPathMixin, PretrainedMixin, ACT, saved_as=(KIND, "act")):
             obs_encoder, self.config, preprocessor, self.delta_dims
         )
         #: The action queue or the temporal ensembler (:meth:`set_execution` changes it).
+        c = self.config
         self.execution = ChunkExecution(
-            self.config.temporal_ensemble_coeff,
-            self.config.n_action_steps,
-            self.config.chunk_size,
-            TemporalEnsembler,
+            c.temporal_ensemble_coeff, c.n_action_steps, c.chunk_size, TemporalEnsembler
         )
 
     @property
@@ -139,14 +133,6 @@ class ACTPolicy(FastPathMixin, PretrainedMixin, ACT, saved_as=(KIND, "act")):
         (its tactile streams must see every frame). Model-ready batches go through
         :meth:`select_action_from_batch`.
         """
-        if not isinstance(raw_obs, Mapping):
-            raise TypeError(f"observation must be a mapping, got {type(raw_obs).__name__}")
-        for key in (CAMERA_PREFIX + c for c in self.obs_encoder.cameras):
-            if isinstance(raw_obs.get(key), torch.Tensor) and raw_obs[key].dtype.is_floating_point:
-                raise TypeError(
-                    f"{key}: select_action takes one raw observation (uint8 (H, W, 3) frames); "
-                    "a model-ready float batch goes through select_action_from_batch"
-                )
         batch = self.preprocessor(raw_obs, device=self.state_mean.device)
         return self.select_action_from_batch(batch)
 
@@ -163,16 +149,10 @@ class ACTPolicy(FastPathMixin, PretrainedMixin, ACT, saved_as=(KIND, "act")):
     def set_execution(
         self, *, n_action_steps: int | None = None, ensemble: bool | float | None = None
     ) -> None:
-        """Change how predicted chunks are executed (not what is predicted), e.g. for a faster
-        evaluation: ``n_action_steps=K`` runs a forward every ``K`` steps and executes the
-        chunk's first ``K`` actions (ensembling off); ``ensemble=False`` turns temporal
-        ensembling off (a forward every ``n_action_steps`` steps), ``ensemble=True`` turns it
-        on (the current coefficient, else the default 0.01; ``n_action_steps`` must then be 1),
-        ``ensemble=0.1`` on with that coefficient. Starts a new episode's queue. ``None`` keeps a setting.
-
-        Raises:
-            ValueError: the combination is invalid for :class:`ACTConfig` (``K`` beyond the
-                chunk size, ensembling with ``K > 1``).
+        """Change how chunks are executed, not what is predicted; starts a new episode's queue.
+        ``n_action_steps=K``: a forward every ``K`` steps, its first ``K`` actions (ensembling
+        off). ``ensemble``: ``False`` off, ``True`` on (the current coefficient, else 0.01), or
+        a coefficient. ``None`` keeps a setting; an invalid combination raises ``ValueError``.
         """
         coeff, steps = execution_settings(
             self.config.temporal_ensemble_coeff,
@@ -197,14 +177,6 @@ class ACTPolicy(FastPathMixin, PretrainedMixin, ACT, saved_as=(KIND, "act")):
         tactile streams (add the new episode's blank frames with :meth:`add_blank` next)."""
         self.preprocessor.reset()
         self.execution.reset()
-
-    def fused_for_inference(
-        self, *, channels_last: bool = True, dtype: torch.dtype | None = None
-    ) -> ACTPolicy:
-        """A checked deployment copy (folded BatchNorms, channels-last weights, opt-in bf16 /
-        fp16) for :meth:`select_action` / :meth:`predict_action_chunk` only: see
-        :func:`tactile_zoo.act.fast_path.fused_copy`."""
-        return fused_copy(self, channels_last=channels_last, dtype=dtype)
 
     def export(
         self,

@@ -113,6 +113,11 @@ class ObservationPreprocessor:
         )
         out: dict[str, torch.Tensor] = {}
         for key in (CAMERA_PREFIX + c for c in self.cameras):
+            if isinstance(raw_obs[key], torch.Tensor) and raw_obs[key].dtype.is_floating_point:
+                raise TypeError(
+                    f"{key}: select_action takes one raw observation (uint8 (H, W, 3) frames); "
+                    "a model-ready float batch goes through select_action_from_batch"
+                )
             out[key] = self._camera(raw_obs[key], key)[None]
         for s, stream in self.streams.items():
             key = TACTILE_PREFIX + s
