@@ -49,6 +49,7 @@ class Shape:
     largest_function: tuple[int, str] = (0, "")
     walk: list[str] = field(default_factory=list)
     revisits: dict[str, int] = field(default_factory=dict)
+    shared: dict[str, list[str]] = field(default_factory=dict)
     back_and_forth: list[str] = field(default_factory=list)
 
 
@@ -115,14 +116,15 @@ def _tracked(node: ast.FunctionDef | ast.AsyncFunctionDef) -> set[str]:
 
 def walk(
     trees: dict[str, ast.Module], module: str, function: str
-) -> tuple[list[str], dict[str, int], list[str]]:
+) -> tuple[list[str], dict[str, int], dict[str, list[str]], list[str]]:
     """Follow the value given to ``module.function`` through the calls it is passed to (an
     argument naming it or a local derived from it), depth first. Returns the modules in the
     order the walk enters them; per module entered more than once, how many times (a module
-    reached from two callers, or one caller reaching two of its names, counts each entry);
-    and the back-and-forths: ``a -> b -> a`` chains, where a module is entered again while
+    reached from two callers, or one caller reaching two of its names, counts each entry); per
+    module entered from more than one other module, those callers; and the back-and-forths: ``a -> b -> a`` chains, where a module is entered again while
     it is still on the call stack (the ping-pong between two modules that issue 26 named)."""
     order: list[str] = []
+    callers: dict[str, set[str]] = {}
     back_and_forth: list[str] = []
     done: set[tuple[str, str]] = set()
 
@@ -132,6 +134,7 @@ def walk(
         done.add((mod, fn))
         if mod != caller:
             order.append(mod)
+            callers.setdefault(mod, set()).add(caller or "")
             if mod in stack:
                 chain = stack[stack.index(mod) :] + (mod,)
                 back_and_forth.append(" -> ".join(short(m) for m in chain))
@@ -159,7 +162,8 @@ def walk(
 
     visit(module, function, None, ())
     counts = Counter(order)
-    return order, {m: n for m, n in counts.items() if n > 1}, back_and_forth
+    shared = {m: sorted(short(c) for c in cs) for m, cs in callers.items() if len(cs) > 1}
+    return order, {m: n for m, n in counts.items() if n > 1}, shared, back_and_forth
 
 
 def shape(rev: str) -> Shape:
@@ -180,7 +184,7 @@ def shape(rev: str) -> Shape:
                 )
     act = trees["tactile_zoo.training.act"]
     root = next(name for name in WALK_ROOTS if name in _functions(act))
-    result.walk, result.revisits, result.back_and_forth = walk(
+    result.walk, result.revisits, result.shared, result.back_and_forth = walk(
         trees, "tactile_zoo.training.act", root
     )
     return result
@@ -203,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
             f"  build walk: {' -> '.join(short(m) for m in s.walk)}\n"
             f"  modules entered more than once: "
             f"{ {short(m): n for m, n in s.revisits.items()} or 'none' }\n"
+            f"  modules entered from more than one module: "
+            f"{ {short(m): c for m, c in s.shared.items()} or 'none' }\n"
             f"  back-and-forths (a module entered again from below itself): "
             f"{'; '.join(s.back_and_forth) or 'none'}\n"
         )
