@@ -276,3 +276,11 @@ def test_attention_over_an_episode_until_the_grasp() -> None:
     # 2 background frames, then steps 2..8 until the first closed step.
     assert all(len(v) == 7 for v in masses.values())
     assert "camera.wrist" in masses and any(g.startswith("tactile.") for g in masses)
+
+
+def test_a_missing_encoder_folder_is_named_as_a_folder(tmp_path: Path) -> None:
+    (tmp_path / "sarl_run").mkdir()
+    with pytest.raises(FileNotFoundError, match=r"no such folder; .* has 'sarl_run'"):
+        load_encoder(tmp_path / "sarl_rum" / "export")
+    with pytest.raises(KeyError, match="unknown encoder .sarl_rum."):
+        load_encoder("sarl_rum")

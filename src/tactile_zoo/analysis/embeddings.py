@@ -29,6 +29,7 @@ from ..hub.pretrained import saved_config
 from ..registry import create_encoder, create_fusion
 from ..transforms import for_encoder
 from ..transforms.steps import estimate_background
+from ..validation import close_paths_hint
 
 logger = logging.getLogger(__name__)
 
@@ -90,6 +91,11 @@ def load_encoder(source: str | Path, *, seed: int | None = None) -> nn.Module:
     if config is None:
         if path.exists():
             raise ValueError(f"{path}: not a saved tactile encoder folder (config.json + weights)")
+        if len(path.parts) > 1:  # a registry name is one word: this was meant as a folder
+            raise FileNotFoundError(
+                f"encoder {str(source)!r}: no such folder{close_paths_hint(path)}; expected a "
+                "saved encoder folder (an export) or a registered encoder name"
+            )
         if seed is not None:
             torch.manual_seed(seed)
         return _eval(create_encoder(str(source)))
