@@ -174,3 +174,38 @@ def test_a_sigterm_to_sim_record_flags_the_episode_and_exits_as_interrupted(tmp_
         assert f.attrs["interrupted"]
         assert f.attrs["interrupted_by"] == "TerminationSignal: received SIGTERM"
     assert not (demos / "episode_000000.hdf5").exists()
+
+
+def test_record_labels_each_frame_with_the_grip_and_the_window_force(tmp_path) -> None:
+    import csv
+
+    out, labels = tmp_path / "demos", tmp_path / "labels.csv"
+    args = ["sim", "record", "--task", "PressHold", "--episodes", "1", "--out", str(out)]
+    assert (
+        main([*args, "--camera-hw", "24", "32", "--max-steps", "110", "--labels", str(labels)]) == 0
+    )
+    with labels.open() as f:
+        rows = list(csv.DictReader(f))
+    (episode,) = out.glob("*.hdf5")
+    assert len(rows) == len(EpisodeDataset(episode, cameras=())) == 110
+    assert list(rows[0]) == [
+        "episode",
+        "frame",
+        "contact_force",
+        "task_force",
+        "stiffness",
+        "stage",
+    ]
+    assert {r["episode"] for r in rows} == {episode.stem}
+    assert [int(r["frame"]) for r in rows] == list(range(110))
+    grip = [float(r["contact_force"]) for r in rows]
+    press = [float(r["task_force"]) for r in rows]
+    # The hand starts open (blank background frames), then grasps the peg: the gels' force is
+    # the grasp's, a step; the platen's force, what PressHold's window is on, rises only when
+    # the held peg is pressed down, so the two labels differ.
+    assert grip[0] == 0 and max(grip) > 20
+    assert any(g > 20 and p < 0.5 for g, p in zip(grip, press, strict=True))
+    assert max(press) > 5
+    assert len({r["stiffness"] for r in rows}) == 1 and 500 <= float(rows[0]["stiffness"]) <= 2000
+    stages = [float(r["stage"]) for r in rows]
+    assert stages == sorted(stages) and set(stages) <= set(range(6))

@@ -261,7 +261,8 @@ def add_parser(command: Callable[[str, str], argparse.ArgumentParser]) -> None:
     record.add_argument(
         "--labels",
         metavar="CSV",
-        help="also write per-frame labels (contact_force, stiffness, stage) for analyze probe",
+        help="also write per-frame labels (contact_force, task_force, stiffness, stage) for "
+        "analyze probe",
     )
     record.add_argument(
         "--max-steps",

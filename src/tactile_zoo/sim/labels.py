@@ -5,6 +5,9 @@
 frame the recorder writes for that step) it notes
 
 - ``contact_force``: the mean normal force on the gels (N, the solver's contact forces);
+- ``task_force``: the force the task's window is on (N, ``Task.contact_force``): the grip in
+  ``TouchSqueeze``, the platen's or the board's force under the held object in ``PressHold``
+  and ``Wipe``, where ``contact_force`` is mostly the grasp;
 - ``stiffness``: the episode's hidden stiffness (N/m; empty for tasks without one);
 - ``stage``: how many of the five stages the task has reached so far (0..5).
 
@@ -54,16 +57,22 @@ class LabellingStation:
         force = sum(t.normal for t in touch.values()) / max(1, len(touch))
         stiffness = getattr(self._station.task, "params", {}).get("stiffness")
         stages = self._station.stages()
+        task = self._station.task
+        try:
+            task_force = float(task.contact_force(self._station.scene, self._station.data, touch))
+        except KeyError:  # a task that defines no window force
+            task_force = math.nan
         return {
             "contact_force": float(force),
+            "task_force": task_force,
             "stiffness": math.nan if stiffness is None else float(stiffness),
             "stage": float(sum(bool(stages[s]) for s in STAGES)),
         }
 
 
 def label_rows(episode: str, labels: list[dict[str, float]], frames: int) -> list[dict[str, Any]]:
-    """Label-file rows of one episode's first ``frames`` frames (``stiffness`` left empty
-    where the task has none)."""
+    """Label-file rows of one episode's first ``frames`` frames (``stiffness`` and
+    ``task_force`` left empty where the task has none)."""
     if len(labels) < frames:
         raise ValueError(f"{episode}: {len(labels)} labelled steps for {frames} recorded frames")
     rows = []
