@@ -84,3 +84,24 @@ def test_grasped_start_keeps_the_old_hand_over() -> None:
     station.reset()
     assert all(t.normal > 2.0 for t in station.touch().values())
     station.close()
+
+
+def test_the_gripper_flag_follows_the_close_command_whatever_the_width() -> None:
+    # As on the real station (a close command sets it), not a width threshold: the wide blocks
+    # of TouchSqueeze are held at openings above half the gripper's range.
+    station = SimStation("TouchSqueeze", seed=0, cameras=())
+    expert = make_expert(station)
+    obs = station.reset()
+    while station.task.rest_width < 0.055:  # a wide block
+        obs = station.reset()
+    expert.reset(obs)
+    flags = [bool(obs[GRIPPER_CLOSED_KEY])]
+    while not station.stages()["task_attempt"]:
+        station.apply(expert(obs))
+        obs = station.observe()
+        flags.append(bool(obs[GRIPPER_CLOSED_KEY]))
+        assert len(flags) < 300, "the expert never reached the window"
+    assert station.action[7] > 0.045  # held wider than the old threshold (half the range)
+    assert not flags[0] and flags[-1]
+    assert flags == sorted(flags)  # open, then closed from the first close command on
+    station.close()

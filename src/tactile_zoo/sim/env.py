@@ -43,6 +43,7 @@ from .scene import (
     CAMERAS,
     CONTROL_HZ,
     FINGERS,
+    GRIPPER_CLOSED_MARGIN,
     GRIPPER_MAX,
     HOME_Q,
     SUBSTEPS,
@@ -452,5 +453,5 @@ class SimStation:
             q = np.round(q / self.task.joint_resolution) * self.task.joint_resolution
         obs[STATE_KEY] = np.array([*q, width], dtype=np.float32)
         obs[timestamp_key("state")] = self._stamp()
-        obs[GRIPPER_CLOSED_KEY] = bool(self._action[-1] < GRIPPER_MAX / 2)
+        obs[GRIPPER_CLOSED_KEY] = bool(self._action[-1] < GRIPPER_MAX - GRIPPER_CLOSED_MARGIN)
         return obs

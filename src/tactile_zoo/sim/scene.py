@@ -41,6 +41,11 @@ ARM_JOINTS = tuple(f"fr3_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("finger_joint1", "finger_joint2")
 #: Fingers' total opening range (m); the gripper action is this opening.
 GRIPPER_MAX = 0.08
+#: ``observation.gripper_closed`` is set while the gripper command is more than this below
+#: fully open (m): a close has been commanded, as the real station's flag is set by a close
+#: command, whatever the object's width (a threshold at half the range missed wide objects:
+#: TouchSqueeze's 40-64 mm blocks are held at up to 59 mm).
+GRIPPER_CLOSED_MARGIN = 0.001
 #: Home configuration: hand pointing down over the table, fingers open.
 HOME_Q = (0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785398)
 
