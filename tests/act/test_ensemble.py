@@ -112,3 +112,8 @@ def test_bad_inputs() -> None:
         ens.update(torch.zeros(2, 4, 2))
     with pytest.raises(ValueError, match="chunk_size must be a positive int"):
         TemporalEnsembler(0.01, 0)
+    # A coefficient far below 0 over a long chunk: weights beyond float32, refused at once
+    # rather than averaging into NaN.
+    with pytest.raises(ValueError, match=r"coeff -1.0 over chunk_size 100 .* beyond float32"):
+        TemporalEnsembler(-1.0, 100)
+    TemporalEnsembler(-0.5, 100)  # exp(49.5): finite

@@ -353,8 +353,11 @@ def test_set_execution_switches_a_loaded_policy_to_chunked_execution() -> None:
     policy.set_execution(ensemble=0.1)
     assert policy.config.temporal_ensemble_coeff == pytest.approx(0.1)
     assert policy.config.n_action_steps == 1 and policy.ensembler.coeff == pytest.approx(0.1)
-    with pytest.raises(ValueError, match="coefficient must be >= 0"):
-        policy.set_execution(ensemble=-0.5)
+    policy.set_execution(ensemble=-0.5)  # the newest predictions weigh most
+    weights = policy.ensembler.weights
+    assert bool((weights[1:] > weights[:-1]).all())
+    with pytest.raises(ValueError, match="finite number"):
+        policy.set_execution(ensemble=float("nan"))
     with pytest.raises(ValueError, match="n_action_steps"):
         policy.set_execution(n_action_steps=CHUNK + 1)
     with pytest.raises(ValueError, match="n_action_steps must be 1"):

@@ -97,3 +97,5 @@ def test_ensembler_matches_the_torch_ensembler(coeff: float) -> None:
         ref.reset()
     with pytest.raises(ValueError, match="shape"):
         ours.update(np.zeros((1, k + 1, a), np.float32))
+    with pytest.raises(ValueError, match="beyond float32"):
+        TemporalEnsembler(-1.0, 100)

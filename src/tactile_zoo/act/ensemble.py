@@ -16,6 +16,7 @@ from typing import Any
 
 import torch
 
+from ..deploy.ensemble import check_weights
 from ..validation import check_float, check_positive_int, check_tensor
 
 
@@ -41,6 +42,7 @@ class TemporalEnsembler:
         self.coeff = float(coeff)
         self.chunk_size = chunk_size
         k = chunk_size
+        check_weights(self.coeff, k)
         # float32 as in LeRobot (arange is int64; -coeff * int64 promotes to the default float).
         self.weights = torch.exp(-self.coeff * torch.arange(k)).float()
         self.weights_cumsum = torch.cumsum(self.weights, dim=0)

@@ -5,6 +5,7 @@ so exported and PyTorch policies execute the same chunks alike."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -26,12 +27,15 @@ def execution_settings(
     (``default_coeff`` when there is none) and, without ``new_steps``, one action per forward; a
     number turns it on with that coefficient (the paper's 0.1 for insertion, 0.01 elsewhere).
 
+    A negative coefficient weighs the newest predictions most (``w_i = exp(-coeff * i)``,
+    ``i = 0`` the oldest), for a policy that must react within a chunk.
+
     Raises:
-        ValueError: a coefficient below 0.
+        ValueError: a coefficient that is not a finite number.
     """
     if not isinstance(ensemble, bool) and ensemble is not None:
-        if not float(ensemble) >= 0:
-            raise ValueError(f"the ensembling coefficient must be >= 0, got {ensemble}")
+        if not math.isfinite(float(ensemble)):
+            raise ValueError(f"the ensembling coefficient must be a finite number, got {ensemble}")
         return float(ensemble), 1 if new_steps is None else int(new_steps)
     if ensemble is False or (ensemble is None and new_steps not in (None, 1)):
         coeff = None
@@ -41,6 +45,22 @@ def execution_settings(
     if ensemble is True and new_steps is None:
         steps = 1
     return coeff, steps
+
+
+def check_weights(coeff: float, chunk_size: int) -> None:
+    """Refuse ensembling weights whose sum overflows float32: ``sum_i exp(-coeff * i)`` over
+    ``i < chunk_size``, a coefficient far below 0 over a long chunk (decided in float64
+    arithmetic, so it needs no tensor: the policy may be built on the meta device).
+
+    Raises:
+        ValueError: naming the coefficient, the chunk size and the bound.
+    """
+    largest = max(0.0, -coeff * (chunk_size - 1))  # log of the largest weight
+    if not largest + math.log(chunk_size) < math.log(float(np.finfo(np.float32).max)):
+        raise ValueError(
+            f"TemporalEnsembler: coeff {coeff} over chunk_size {chunk_size} gives weights beyond "
+            f"float32 (exp({largest:.3g})); keep -coeff * (chunk_size - 1) below about 80"
+        )
 
 
 class ChunkExecution:
@@ -107,6 +127,7 @@ class TemporalEnsembler:
             raise ValueError(f"TemporalEnsembler: chunk_size must be >= 1, got {chunk_size}")
         k = self.chunk_size = int(chunk_size)
         self.coeff = float(coeff)
+        check_weights(self.coeff, k)
         self.weights = np.exp(np.float32(-self.coeff) * np.arange(k, dtype=np.float32))
         self.weights_cumsum = np.cumsum(self.weights, dtype=np.float32)
         n = np.arange(k)[:, None]
