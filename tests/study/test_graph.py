@@ -108,6 +108,21 @@ def test_sim_small_config_records_and_evaluates_its_tasks() -> None:
     assert graph.jobs["record/TouchSqueeze"].params["episodes"] == 20
 
 
+def test_gallery_config_has_every_condition_the_gallery_draws() -> None:
+    # docs/study.md's gallery: a stage chart, the encoder x fusion heatmap (two encoders, a
+    # plain and both CLIP fusions), PR for both CLIP variants, and a sampler-sized record
+    # (the CLIP samplers need a batch of distinct episodes).
+    study = load_study(CONFIGS / "sim_gallery.yaml")
+    graph = build_graph(study)
+    assert {c.name for c in graph.conditions} == {
+        "vision_only",
+        *(f"{e}-{f}" for e in ("resnet18", "sarl") for f in ("concat", "clip_r", "clip_t")),
+    }
+    assert all(c.eval_job is not None for c in graph.conditions)
+    episodes = graph.jobs["record/TouchSqueeze"].params["episodes"]
+    assert study.clip["batch_size"] <= episodes - study.act["val_episodes"]
+
+
 @pytest.mark.parametrize(
     ("change", "message"),
     [
