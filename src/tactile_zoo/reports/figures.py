@@ -241,6 +241,15 @@ def ood_bars(results: Sequence[ConditionResult], out: str | Path) -> list[Path]:
                 edgecolor="black",
                 linewidth=0.5,
             )
+            # The counts over each bar, so a zero-height bar (no successes) still reads.
+            ax.text(
+                x,
+                100 * cell.high + 1.5,
+                f"{cell.successes}/{cell.trials}",
+                ha="center",
+                va="bottom",
+                fontsize=7,
+            )
             bars.append(
                 {
                     "condition": condition,
@@ -254,7 +263,7 @@ def ood_bars(results: Sequence[ConditionResult], out: str | Path) -> list[Path]:
                 }
             )
     ax.set_xticks(range(len(groups)), [f"{c}\n{t}" for c, t in groups], fontsize=8)
-    ax.set_ylim(0, 105)
+    ax.set_ylim(0, 112)
     ax.set_ylabel("task termination rate (%)")
     ax.set_xlabel("condition / task")
     ax.set_title("Out-of-distribution vs in-distribution (95% Wilson intervals)")
