@@ -17,8 +17,14 @@ def _encoder_of(label: str) -> str:
     return label.split(" ")[0].split("/")[0].split("+")[0].split("-")[0]
 
 
+#: Lowest R^2 drawn: a probe far below 0 (worse than the mean) would squash the bars that
+#: matter; it is drawn down to this and its value written beside it.
+PROBE_FLOOR = -1.0
+
+
 def probe_bars(rows: Sequence[Mapping[str, Any]], out: str | Path) -> list[Path]:
-    """Table I as bars: held-out ``R^2`` per encoder, one group per label."""
+    """Table I as bars: held-out ``R^2`` per encoder, one group per label (bars below
+    :data:`PROBE_FLOOR` are cut there and labelled with their value)."""
     plt = pyplot()
     labels = list(dict.fromkeys(r["label"] for r in rows))
     encoders = list(dict.fromkeys(r["encoder"] for r in rows))
@@ -33,7 +39,7 @@ def probe_bars(rows: Sequence[Mapping[str, Any]], out: str | Path) -> list[Path]
             x = li - 0.4 + width * (ei + 0.5)
             ax.bar(
                 x,
-                row["r2"],
+                max(row["r2"], PROBE_FLOOR),
                 width=width * 0.95,
                 color=encoder_colour(_encoder_of(enc)),
                 hatch="//" if "random" in enc else "",
@@ -41,7 +47,19 @@ def probe_bars(rows: Sequence[Mapping[str, Any]], out: str | Path) -> list[Path]
                 linewidth=0.5,
                 label=enc if li == 0 else None,
             )
+            if row["r2"] < PROBE_FLOOR:
+                ax.text(
+                    x,
+                    PROBE_FLOOR + 0.05,
+                    f"{row['r2']:.2f}",
+                    ha="center",
+                    va="bottom",
+                    fontsize=7,
+                    bbox={"facecolor": "white", "edgecolor": "none", "pad": 1},
+                )
             bars.append({"encoder": enc, "label": label, "r2": row["r2"]})
+    lowest = min((b["r2"] for b in bars), default=0.0)
+    ax.set_ylim(PROBE_FLOOR - 0.05 if lowest < PROBE_FLOOR else min(lowest, 0.0) - 0.05, 1.05)
     ax.axhline(0, color="black", linewidth=0.8)
     ax.set_xticks(range(len(labels)), labels)
     ax.set_xlabel("probed label")
