@@ -155,7 +155,7 @@ def cmd_pc1(args: argparse.Namespace) -> str:
             contact = label_column(emb, read_labels(args.labels), args.label or "contact_force")
         corr = pc1_correlation(emb, contact)
         rows.append({"encoder": enc, "variant": variant, **corr, "frames": len(emb)})
-        figures.append((f"{enc}_{variant}", emb, contact, corr))
+        figures.append((f"{enc}_{variant}", enc, emb, contact, corr))
     out = Path(args.out)
     _write_table(
         out,
@@ -167,12 +167,12 @@ def cmd_pc1(args: argparse.Namespace) -> str:
     if not args.no_figures:
         from .figures import pc1_scatter
 
-        for name, emb, contact, corr in figures:
+        for name, encoder, emb, contact, corr in figures:
             target = emb.contact if contact is None else contact
             pcs = {"before": pc1_scores(emb.pooled), "after": pc1_scores(emb.projected)}
             label = f"{args.label or 'contact_force'} (label file)" if contact is not None else None
             kw = {"contact_label": label} if label else {}
-            pc1_scatter(target, pcs, corr, out / f"pc1_{name}", **kw)
+            pc1_scatter(target, pcs, corr, out / f"pc1_{name}", encoder=encoder, **kw)
     return "\n".join(
         f"{r['encoder']:12s} {r['variant']:8s} |r| {r['before']:.3f} -> {r['after']:.3f}"
         for r in rows

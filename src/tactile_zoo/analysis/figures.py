@@ -141,14 +141,23 @@ def pc1_scatter(
     out: str | Path,
     *,
     contact_label: str = "contact magnitude (mean |Δpixel|, 0-255)",
+    encoder: str | None = None,
 ) -> list[Path]:
-    """PC1 of the embedding against contact, one panel per feature set (before / after)."""
+    """PC1 of the embedding against contact, one panel per feature set (before / after), in
+    ``encoder``'s colour."""
     plt = pyplot()
     fig, axes = plt.subplots(
         1, len(pcs), figsize=(4.0 * len(pcs) + 1, 4.0), layout="constrained", squeeze=False
     )
     for ax, (name, pc) in zip(axes[0], pcs.items(), strict=True):
-        ax.scatter(contact, pc, s=4, alpha=0.5, label=f"|r| = {corr[name]:.2f}")
+        ax.scatter(
+            contact,
+            pc,
+            s=4,
+            alpha=0.5,
+            color=encoder_colour(encoder) if encoder else None,
+            label=f"|r| = {corr[name]:.2f}",
+        )
         ax.set_xlabel(contact_label)
         ax.set_ylabel("PC1 score (embedding units)")
         ax.set_title(f"PC1 vs contact, {name} CLIP")
