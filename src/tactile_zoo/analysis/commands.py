@@ -141,7 +141,7 @@ def cmd_temporal(args: argparse.Namespace) -> str:
     if not args.no_figures:
         from .figures import temporal_curve
 
-        temporal_curve(result["series"], out / "temporal_figure")
+        temporal_curve(result["series"], out / "temporal_figure", every=args.every or 1)
     return f"cosine similarity mean {result['mean']:.4f} (std {result['std']:.4f})"
 
 

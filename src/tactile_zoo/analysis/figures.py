@@ -113,13 +113,19 @@ def pr_bars(rows: Sequence[Mapping[str, Any]], out: str | Path) -> list[Path]:
 
 
 def temporal_curve(
-    series: Mapping[str, Sequence[float]], out: str | Path, *, fps: float | None = None
+    series: Mapping[str, Sequence[float]],
+    out: str | Path,
+    *,
+    fps: float | None = None,
+    every: int = 1,
 ) -> list[Path]:
-    """Fig. 4: cosine similarity of ``[t, t-s]`` vs ``[t, t]`` embeddings over each episode."""
+    """Fig. 4: cosine similarity of ``[t, t-s]`` vs ``[t, t]`` embeddings over each episode
+    (``every``: the frame step the series was embedded at, so the axis is in episode frames)."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8.0, 4.0), layout="constrained")
     for name, values in series.items():
-        xs = np.arange(len(values)) / fps if fps else np.arange(len(values))
+        frames = np.arange(len(values)) * every
+        xs = frames / fps if fps else frames
         ax.plot(xs, values, label=name, linewidth=1.0)
     ax.set_xlabel("time (s)" if fps else "frame")
     ax.set_ylabel("cosine similarity (unitless)")
