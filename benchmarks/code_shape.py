@@ -121,8 +121,9 @@ def walk(
     argument naming it or a local derived from it), depth first. Returns the modules in the
     order the walk enters them; per module entered more than once, how many times (a module
     reached from two callers, or one caller reaching two of its names, counts each entry); per
-    module entered from more than one other module, those callers; and the back-and-forths: ``a -> b -> a`` chains, where a module is entered again while
-    it is still on the call stack (the ping-pong between two modules that issue 26 named)."""
+    module entered from more than one other module, those callers; and the back-and-forths,
+    ``a -> b -> a`` chains where a module is entered again while it is still on the call
+    stack."""
     order: list[str] = []
     callers: dict[str, set[str]] = {}
     back_and_forth: list[str] = []

@@ -64,8 +64,8 @@ def check_kwargs(
     kwargs: Mapping[str, Any], arguments: Collection[str] | None, config_class: type | None
 ) -> None:
     """Refuse a ``config.json``'s ``kwargs`` that its builder cannot take: a name not in
-    ``arguments`` (``None`` or empty: any name), or a value that does not fit the field of the builder's
-    config dataclass ``config_class`` (``None``: unchecked).
+    ``arguments`` (``None`` or empty: any name), or a value that does not fit the field of the
+    builder's config dataclass ``config_class`` (``None``: unchecked).
 
     Raises:
         CheckpointFormatError: naming the field.

@@ -53,11 +53,10 @@ class LabellingStation:
         self._applied += 1
 
     def _label(self) -> dict[str, float]:
-        touch = self._station.touch()
+        touch, task = self._station.touch(), self._station.task
         force = sum(t.normal for t in touch.values()) / max(1, len(touch))
-        stiffness = getattr(self._station.task, "params", {}).get("stiffness")
+        stiffness = getattr(task, "params", {}).get("stiffness")
         stages = self._station.stages()
-        task = self._station.task
         try:
             task_force = float(task.contact_force(self._station.scene, self._station.data, touch))
         except KeyError:  # a task that defines no window force
