@@ -9,8 +9,10 @@ under ``src/tactile_zoo``, the largest class and the largest function (lines, ``
 and the build walk of ``training/act.py``: ``config`` followed from ``build_policy``
 (``make_policy``) through every ``tactile_zoo`` function it is passed to (an argument naming
 it or a local derived from it; calls resolved statically through each module's imports), the
-modules in the order the walk enters them, each module it enters more than once, and the
-back-and-forths (a module entered again while the walk is still inside it, ``a -> b -> a``).
+modules in the order the walk enters them, each module it enters more than once (marked
+``leaf`` when the walk goes on from it into no other module: a shared helper such as
+``validation``, entered from each component that checks something), and the back-and-forths
+(a module entered again while the walk is still inside it, ``a -> b -> a``).
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ class Shape:
     revisits: dict[str, int] = field(default_factory=dict)
     shared: dict[str, list[str]] = field(default_factory=dict)
     back_and_forth: list[str] = field(default_factory=list)
+    leaves: set[str] = field(default_factory=set)
 
 
 def _span(node: ast.AST) -> int:
@@ -116,18 +119,19 @@ def _tracked(node: ast.FunctionDef | ast.AsyncFunctionDef) -> set[str]:
 
 def walk(
     trees: dict[str, ast.Module], module: str, function: str
-) -> tuple[list[str], dict[str, int], dict[str, list[str]], list[str]]:
+) -> tuple[list[str], dict[str, int], dict[str, list[str]], list[str], set[str]]:
     """Follow the value given to ``module.function`` through the calls it is passed to (an
     argument naming it or a local derived from it), depth first. Returns the modules in the
     order the walk enters them; per module entered more than once, how many times (a module
     reached from two callers, or one caller reaching two of its names, counts each entry); per
     module entered from more than one other module, those callers; and the back-and-forths,
     ``a -> b -> a`` chains where a module is entered again while it is still on the call
-    stack."""
+    stack; and the leaves, modules from which the walk enters no other module."""
     order: list[str] = []
     callers: dict[str, set[str]] = {}
     back_and_forth: list[str] = []
     done: set[tuple[str, str]] = set()
+    onward: set[str] = set()
 
     def visit(mod: str, fn: str, caller: str | None, stack: tuple[str, ...]) -> None:
         if (mod, fn) in done:
@@ -159,12 +163,15 @@ def walk(
                 continue
             resolved = _resolve(*imports.get(call.func.id, (mod, call.func.id)), trees)
             if resolved is not None and resolved[0].startswith("tactile_zoo"):
+                if resolved[0] != mod:
+                    onward.add(mod)
                 visit(*resolved, mod, stack)
 
     visit(module, function, None, ())
     counts = Counter(order)
     shared = {m: sorted(short(c) for c in cs) for m, cs in callers.items() if len(cs) > 1}
-    return order, {m: n for m, n in counts.items() if n > 1}, shared, back_and_forth
+    revisits = {m: n for m, n in counts.items() if n > 1}
+    return order, revisits, shared, back_and_forth, set(order) - onward
 
 
 def shape(rev: str) -> Shape:
@@ -185,7 +192,7 @@ def shape(rev: str) -> Shape:
                 )
     act = trees["tactile_zoo.training.act"]
     root = next(name for name in WALK_ROOTS if name in _functions(act))
-    result.walk, result.revisits, result.shared, result.back_and_forth = walk(
+    result.walk, result.revisits, result.shared, result.back_and_forth, result.leaves = walk(
         trees, "tactile_zoo.training.act", root
     )
     return result
@@ -207,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
             f"({s.largest_function[1]})\n"
             f"  build walk: {' -> '.join(short(m) for m in s.walk)}\n"
             f"  modules entered more than once: "
-            f"{ {short(m): n for m, n in s.revisits.items()} or 'none' }\n"
+            f"{ {short(m) + (' (leaf)' if m in s.leaves else ''): n for m, n in s.revisits.items()} or 'none' }\n"
             f"  modules entered from more than one module: "
             f"{ {short(m): c for m, c in s.shared.items()} or 'none' }\n"
             f"  back-and-forths (a module entered again from below itself): "

@@ -21,7 +21,6 @@ import difflib
 import fnmatch
 import importlib
 import inspect
-import logging
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -38,15 +37,12 @@ from .hub import (
     init_kwargs,
     load_pretrained,
     record_construction,
-    resolve_weight_source,
     saved_component_config,
     set_config_builder,
 )
 from .hub.config_check import check_kwargs
 from .protocols import Fusion, TactileEncoder, check_encoder, check_fusion
 from .validation import unknown_field_error
-
-logger = logging.getLogger(__name__)
 
 BuilderT = TypeVar("BuilderT", bound=Callable[..., nn.Module])
 
@@ -379,10 +375,8 @@ def _load_weights(
                 f"{entry.name} has no released weights on the hub: "
                 + (entry.no_weights_hint or "train or pretrain it and pass checkpoint=<folder>")
             )
-        checkpoint = resolve_weight_source(entry.weights, cache_dir=cache_dir)
-        logger.info(
-            "resolved %s weights %s -> %s", entry.name, entry.weights.describe(), checkpoint
-        )
+        model.load_released(entry.weights, strict=strict, cache_dir=cache_dir)
+        return
     assert checkpoint is not None
     model.load_checkpoint(checkpoint, strict=strict)
 

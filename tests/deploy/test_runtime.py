@@ -95,16 +95,22 @@ def test_set_execution_runs_chunks_as_the_pytorch_policy_does(
 def test_set_execution_refuses_what_the_pytorch_policy_refuses(tmp_path: Path) -> None:
     from tactile_zoo.act import ACTConfig
     from tactile_zoo.deploy import ExportedPolicy
-    from tactile_zoo.deploy.runtime import DEFAULT_ENSEMBLE_COEFF
+    from tactile_zoo.deploy.ensemble import DEFAULT_ENSEMBLE_COEFF
 
     assert ACTConfig.temporal_ensemble_coeff == DEFAULT_ENSEMBLE_COEFF
     policy = grid_policy("resnet18", mode="absolute")
     policy.export(tmp_path / "pkg")
     exported = ExportedPolicy(tmp_path / "pkg", threads=1)
-    with pytest.raises(ValueError, match="n_action_steps must be in"):
-        exported.set_execution(n_action_steps=exported.chunk_size + 1)
-    with pytest.raises(ValueError, match="one action per forward"):
-        exported.set_execution(n_action_steps=2, ensemble=True)
+    # One rule (ChunkExecution.change) for both: the same refusals, and nothing changed by one.
+    for runner in (policy, exported):
+        before = (runner.execution.coeff, runner.execution.n_action_steps)
+        with pytest.raises(ValueError, match="n_action_steps must be in"):
+            runner.set_execution(n_action_steps=exported.chunk_size + 1)
+        with pytest.raises(ValueError, match="n_action_steps must be 1"):
+            runner.set_execution(n_action_steps=2, ensemble=True)
+        with pytest.raises(ValueError, match="beyond float32"):
+            runner.set_execution(ensemble=-1e3)
+        assert (runner.execution.coeff, runner.execution.n_action_steps) == before
 
 
 def test_a_sequence_of_execution_changes_leaves_both_policies_alike(tmp_path: Path) -> None:

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from ..deploy.ensemble import ChunkExecution, execution_settings
+from ..deploy.ensemble import ChunkExecution
 from ..hub import PretrainedMixin
 from ..observation import ObservationEncoder
 from ..registry import register_factory
@@ -154,18 +154,10 @@ class ACTPolicy(FastPathMixin, PretrainedMixin, ACT, saved_as=(KIND, "act")):
         off). ``ensemble``: ``False`` off, ``True`` on (the current coefficient, else 0.01), or
         a coefficient. ``None`` keeps a setting; an invalid combination raises ``ValueError``.
         """
-        coeff, steps = execution_settings(
-            self.config.temporal_ensemble_coeff,
-            self.config.n_action_steps,
-            new_steps=n_action_steps,
-            ensemble=ensemble,
-            default_coeff=ACTConfig.temporal_ensemble_coeff,
-        )
-        # dataclasses.replace re-runs ACTConfig's checks on the new combination.
+        coeff, steps = self.execution.change(n_action_steps=n_action_steps, ensemble=ensemble)
         self.config = dataclasses.replace(
             self.config, n_action_steps=steps, temporal_ensemble_coeff=coeff
         )
-        self.execution.configure(coeff, steps)
 
     @property
     def ensembler(self) -> TemporalEnsembler | None:

@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from ..data import list_episodes, read_episode
-from ..hub.pretrained import saved_config
+from ..hub.config_check import saved_config
 from ..registry import create_encoder, create_fusion
 from ..transforms import for_encoder
 from ..transforms.steps import estimate_background

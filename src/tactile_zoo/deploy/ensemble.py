@@ -1,5 +1,5 @@
 """How predicted chunks become actions, shared by the PyTorch and the exported policy: the
-execution rule (:func:`execution_settings`, :class:`ChunkExecution`) and temporal ensembling in
+execution rule (:class:`ChunkExecution`, its :meth:`~ChunkExecution.change`) and temporal ensembling in
 numpy (:class:`tactile_zoo.act.TemporalEnsembler`'s online rule and operation order, float32),
 so exported and PyTorch policies execute the same chunks alike."""
 
@@ -11,40 +11,10 @@ from typing import Any
 
 import numpy as np
 
-
-def execution_settings(
-    coeff: float | None,
-    n_action_steps: int,
-    *,
-    new_steps: int | None,
-    ensemble: bool | float | None,
-    default_coeff: float | None,
-) -> tuple[float | None, int]:
-    """``set_execution``'s rule, of the PyTorch and the exported policy alike: the ensembling
-    coefficient and actions per forward after ``new_steps`` / ``ensemble`` (``None`` keeps a
-    setting) from the current ``coeff`` / ``n_action_steps``. ``new_steps`` other than 1 turns
-    ensembling off unless ``ensemble`` is given; ``ensemble=True`` keeps the current coefficient
-    (``default_coeff`` when there is none) and, without ``new_steps``, one action per forward; a
-    number turns it on with that coefficient (the paper's 0.1 for insertion, 0.01 elsewhere).
-
-    A negative coefficient weighs the newest predictions most (``w_i = exp(-coeff * i)``,
-    ``i = 0`` the oldest), for a policy that must react within a chunk.
-
-    Raises:
-        ValueError: a coefficient that is not a finite number.
-    """
-    if not isinstance(ensemble, bool) and ensemble is not None:
-        if not math.isfinite(float(ensemble)):
-            raise ValueError(f"the ensembling coefficient must be a finite number, got {ensemble}")
-        return float(ensemble), 1 if new_steps is None else int(new_steps)
-    if ensemble is False or (ensemble is None and new_steps not in (None, 1)):
-        coeff = None
-    elif ensemble is True and coeff is None:
-        coeff = default_coeff
-    steps = n_action_steps if new_steps is None else int(new_steps)
-    if ensemble is True and new_steps is None:
-        steps = 1
-    return coeff, steps
+#: The ensembling coefficient ``set_execution(ensemble=True)`` turns on when none is set: the
+#: paper's 0.01, ``ACTConfig.temporal_ensemble_coeff``'s default (tests/deploy keeps the two
+#: equal; this module imports no torch, act/ does).
+DEFAULT_ENSEMBLE_COEFF = 0.01
 
 
 def check_weights(coeff: float, chunk_size: int) -> None:
@@ -83,12 +53,58 @@ class ChunkExecution:
         self.configure(coeff, n_action_steps)
 
     def configure(self, coeff: float | None, n_action_steps: int) -> None:
-        """New settings (checked by the caller); starts a new episode."""
-        self.n_action_steps = n_action_steps
-        self.ensembler = (
-            self._ensembler_class(coeff, self.chunk_size) if coeff is not None else None
-        )
+        """New settings (checked by the caller); starts a new episode. The ensembler is built
+        first, so one that refuses its weights leaves the settings as they were."""
+        ensembler = self._ensembler_class(coeff, self.chunk_size) if coeff is not None else None
+        self.n_action_steps, self.ensembler = n_action_steps, ensembler
         self.reset()
+
+    def change(
+        self,
+        *,
+        n_action_steps: int | None = None,
+        ensemble: bool | float | None = None,
+        default_coeff: float = DEFAULT_ENSEMBLE_COEFF,
+    ) -> tuple[float | None, int]:
+        """``set_execution``'s rule, of the PyTorch and the exported policy alike; returns the
+        new ``(coeff, n_action_steps)`` and starts a new episode. ``None`` keeps a setting.
+        ``n_action_steps`` other than 1 turns ensembling off unless ``ensemble`` is given;
+        ``ensemble=True`` keeps the current coefficient (``default_coeff`` when there is none)
+        and, without ``n_action_steps``, one action per forward; a number turns it on with that
+        coefficient (the paper's 0.1 for insertion, 0.01 elsewhere).
+
+        A negative coefficient weighs the newest predictions most (``w_i = exp(-coeff * i)``,
+        ``i = 0`` the oldest), for a policy that must react within a chunk.
+
+        Raises:
+            ValueError: a coefficient that is not a finite number, ``n_action_steps`` outside
+                ``[1, chunk_size]``, ensembling with ``n_action_steps > 1``, or weights beyond
+                float32 (:func:`check_weights`); the settings are then unchanged.
+        """
+        coeff, steps = self.coeff, self.n_action_steps
+        if not isinstance(ensemble, bool) and ensemble is not None:
+            if not math.isfinite(float(ensemble)):
+                raise ValueError(
+                    f"the ensembling coefficient must be a finite number, got {ensemble}"
+                )
+            coeff, steps = float(ensemble), 1 if n_action_steps is None else int(n_action_steps)
+        else:
+            if ensemble is False or (ensemble is None and n_action_steps not in (None, 1)):
+                coeff = None
+            elif ensemble is True and coeff is None:
+                coeff = default_coeff
+            steps = steps if n_action_steps is None else int(n_action_steps)
+            if ensemble is True and n_action_steps is None:
+                steps = 1
+        if not 1 <= steps <= self.chunk_size:
+            raise ValueError(f"n_action_steps must be in [1, {self.chunk_size}], got {steps}")
+        if coeff is not None and steps != 1:
+            raise ValueError(
+                "temporal ensembling runs a forward at every control step, so n_action_steps "
+                f"must be 1 (got {steps}); pass ensemble=False to execute chunks from a queue"
+            )
+        self.configure(coeff, steps)
+        return coeff, steps
 
     @property
     def coeff(self) -> float | None:

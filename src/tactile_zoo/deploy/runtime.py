@@ -24,15 +24,11 @@ import numpy as np
 
 from ..constants import CAMERA_PREFIX, GRIPPER_CLOSED_KEY, STATE_KEY, TACTILE_PREFIX
 from ..validation import check_raw_observation
-from .ensemble import ChunkExecution, TemporalEnsembler, execution_settings
+from .ensemble import ChunkExecution, TemporalEnsembler
 from .package import STATE_INPUT, read_package_config
 from .preprocess import TactilePipeline, TactileStream, camera_input, uint8_frame
 
 logger = logging.getLogger(__name__)
-
-#: ``ACTConfig.temporal_ensemble_coeff``'s default, for ``set_execution(ensemble=True)`` on a
-#: package saved without ensembling (tests/deploy keeps the two equal; act/ imports torch).
-DEFAULT_ENSEMBLE_COEFF = 0.01
 
 
 def _onnxruntime() -> Any:
@@ -251,24 +247,13 @@ class ExportedPolicy:
         ``n_action_steps=K`` a forward every ``K`` steps, its first ``K`` actions (ensembling
         off); ``ensemble=False`` ensembling off; ``ensemble=True`` on (the current
         coefficient, else 0.01; one action per forward); a number: on with that coefficient.
-        ``None`` keeps a setting; starts a new
-        episode's queue. The rule is :func:`.ensemble.execution_settings`, the PyTorch policy's.
+        ``None`` keeps a setting; starts a new episode's queue. The rule is
+        :meth:`.ensemble.ChunkExecution.change`, the PyTorch policy's.
 
         Raises:
             ValueError: ``K`` outside ``[1, chunk_size]``, or ensembling with ``K > 1``.
         """
-        coeff, steps = execution_settings(
-            self.execution.coeff,
-            self.execution.n_action_steps,
-            new_steps=n_action_steps,
-            ensemble=ensemble,
-            default_coeff=DEFAULT_ENSEMBLE_COEFF,
-        )
-        if not 1 <= steps <= self.chunk_size:
-            raise ValueError(f"n_action_steps must be in [1, {self.chunk_size}], got {steps}")
-        if coeff is not None and steps != 1:
-            raise ValueError(f"temporal ensembling executes one action per forward, got {steps}")
-        self.execution.configure(coeff, steps)
+        self.execution.change(n_action_steps=n_action_steps, ensemble=ensemble)
 
     @property
     def n_action_steps(self) -> int:

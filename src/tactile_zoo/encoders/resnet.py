@@ -20,7 +20,7 @@ from timm.layers import freeze_batch_norm_2d
 from torch import nn
 
 from ..constants import DEFAULT_VISION_BACKBONE, IMAGENET_MEAN, IMAGENET_STD
-from ..hub import PretrainedMixin, StateDict, WeightSource, resolve_weight_source
+from ..hub import PretrainedMixin, StateDict, WeightSource
 from ..layers.patchify import use_matmul_patchify
 from ..protocols import InputSpec
 from ..registry import register_encoder
@@ -197,14 +197,12 @@ def create_camera_encoder(
         )
     encoder = TimmCNNEncoder(TimmCNNConfig(arch=backbone))
     if pretrained:
-        try:
-            path = resolve_weight_source(camera_weights(backbone), cache_dir=cache_dir)
+        try:  # an upstream file, loaded as a tactile encoder's released weights are
+            encoder.load_released(camera_weights(backbone), cache_dir=cache_dir)
         except FileNotFoundError as err:  # offline, no cache: say which switch needs no file
             raise FileNotFoundError(
                 f"the camera CNN's ImageNet weights are missing: {err} Or keep the camera CNN "
                 "random, which needs no download: tz.build(..., vision_pretrained=False), or "
                 "vision_pretrained: false in a training config."
             ) from err
-        # An upstream file, as for a tactile encoder's released weights (registry._load_weights).
-        encoder.load_checkpoint(path)
     return encoder

@@ -3,8 +3,10 @@
 This package does file I/O only, in these modules:
 
 - :mod:`.pretrained`: the saved-folder format (``config.json`` + ``model.safetensors``),
-  :class:`PretrainedMixin` (``save_pretrained`` / ``from_pretrained``) and the strict config
-  checks on load.
+  :class:`PretrainedMixin` (``save_pretrained`` / ``from_pretrained``, released weights) and the
+  strict comparison of a built module with the folder's config on load.
+- :mod:`.config_check`: reading a saved ``config.json`` and checking its layout, the component
+  it names and its fields' types.
 - :mod:`.construction`: the capture of the call that made a module (:class:`Construction`),
   which ``config.json`` records.
 - :mod:`.state_dict`: reading upstream checkpoints (safetensors, or ``.pth``/``.ckpt`` pickles
@@ -14,7 +16,13 @@ This package does file I/O only, in these modules:
 The public names of all of them are importable from here.
 """
 
-from .config_check import read_config
+from .config_check import (
+    CheckpointConfigError,
+    check_saved_identity,
+    read_config,
+    saved_component_config,
+    saved_config,
+)
 from .construction import Construction, construction, record_construction, to_jsonable
 from .download import (
     HUB_PREFIX,
@@ -26,17 +34,13 @@ from .download import (
 from .pretrained import (
     COMPONENT_ARG,
     FORMAT_VERSION,
-    CheckpointConfigError,
     ConfigBuilder,
     PretrainedMixin,
-    check_saved_identity,
     config_differences,
     init_kwargs,
     load_pretrained,
     module_from_saved,
     resolve_pretrained,
-    saved_component_config,
-    saved_config,
     set_config_builder,
 )
 from .state_dict import (

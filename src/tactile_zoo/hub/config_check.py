@@ -1,4 +1,5 @@
-"""Checking what a ``config.json`` holds against the types its fields are declared with.
+"""Reading a saved folder's ``config.json`` and checking it: its layout, the component it
+names and the types of its fields.
 
 A saved folder's ``config.json`` is data from a file: a value of the wrong JSON type (``"eight"``
 for an int, a string for a list) must be refused naming the field and the expected type, not
@@ -7,9 +8,11 @@ config files (:mod:`tactile_zoo.config_files`, the one type checker and field wa
 coercions only, unknown fields with the did-you-mean of
 :func:`~tactile_zoo.validation.unknown_field_error`); here they raise
 :class:`~tactile_zoo.hub.CheckpointFormatError` instead (:func:`check_value`,
-:func:`check_fields`), and :func:`read_config` reads a ``config.json`` and checks its layout.
-Annotations they do not know (``Any``, classes) accept any value: the constructor's own checks
-still run.
+:func:`check_fields`). :func:`read_config` reads a ``config.json`` and checks its layout,
+:func:`saved_config` finds a saved folder's, and :func:`saved_component_config` is what a
+builder loading a folder as one component reads: the folder's identity (else
+:class:`CheckpointConfigError`) and its arguments checked in one call. Annotations they do not
+know (``Any``, classes) accept any value: the constructor's own checks still run.
 """
 
 from __future__ import annotations
@@ -21,10 +24,21 @@ from pathlib import Path
 from typing import Any
 
 from .. import config_files
+from ..constants import CONFIG_NAME, WEIGHTS_NAME
 from ..validation import unknown_field_error
 from .state_dict import CheckpointFormatError
 
-__all__ = ["check_fields", "check_kwargs", "check_value", "describe", "read_config"]
+__all__ = [
+    "CheckpointConfigError",
+    "check_fields",
+    "check_kwargs",
+    "check_saved_identity",
+    "check_value",
+    "describe",
+    "read_config",
+    "saved_component_config",
+    "saved_config",
+]
 
 
 def describe(value: object) -> str:
@@ -122,3 +136,75 @@ def read_config(config_path: str | Path) -> dict[str, Any]:
                 f"{config_path}: field {key!r}: expected {expected}, got {describe(cfg[key])}"
             )
     return cfg
+
+
+class CheckpointConfigError(ValueError):
+    """A saved folder's ``config.json`` describes another component (``clip_t`` loaded as
+    ``clip_r``), or another configuration of it, than the module its weights are loaded into."""
+
+
+def saved_config(path: str | Path) -> dict[str, Any] | None:
+    """The ``config.json`` of a folder written by ``save_pretrained`` (or of the
+    ``model.safetensors`` file in one), or ``None`` for anything else (upstream checkpoints).
+
+    Raises:
+        CheckpointFormatError: a folder holds both files but its ``config.json`` is not ours.
+    """
+    path = Path(path)
+    if path.is_dir():
+        if (path / CONFIG_NAME).is_file() and (path / WEIGHTS_NAME).is_file():
+            return read_config(path / CONFIG_NAME)
+        return None
+    if path.name != WEIGHTS_NAME or not (path.parent / CONFIG_NAME).is_file():
+        return None
+    # A hub snapshot of upstream weights may hold the upstream library's own config.json.
+    try:
+        return read_config(path.parent / CONFIG_NAME)
+    except (CheckpointFormatError, UnicodeDecodeError):
+        return None
+
+
+def check_saved_identity(saved: Mapping[str, Any], kind: str, name: str, source: str) -> None:
+    """Refuse loading the folder ``source`` (its config ``saved``) as ``kind`` ``name``.
+
+    Raises:
+        CheckpointConfigError: the folder holds another kind or name of component.
+    """
+    if (saved["kind"], saved["name"]) == (kind, name):
+        return
+    how = (
+        f"create_{saved['kind']}({saved['name']!r}, checkpoint=...)"
+        if saved["kind"] in ("encoder", "fusion")
+        else "tactile_zoo.from_pretrained"
+    )
+    raise CheckpointConfigError(
+        f"{source} holds the {saved['kind']} {saved['name']!r}, not the {kind} {name!r}: its "
+        f"weights were trained as {saved['name']!r}; load the folder with {how}"
+    )
+
+
+def saved_component_config(
+    path: str | Path,
+    kind: str,
+    name: str,
+    *,
+    arguments: Collection[str] | None = None,
+    config_class: type | None = None,
+) -> dict[str, Any] | None:
+    """:func:`saved_config` of ``path``, which is to be loaded as ``kind`` ``name`` by a
+    builder taking ``arguments`` into ``config_class`` (:func:`.config_check.check_kwargs`):
+    ``None`` for anything but a saved folder (upstream checkpoints).
+
+    Raises:
+        CheckpointConfigError: the folder holds another kind or name of component.
+        CheckpointFormatError: as :func:`saved_config`; or a saved argument the builder does
+            not take, or of the wrong type (naming the folder and the field).
+    """
+    saved = saved_config(path)
+    if saved is not None:
+        check_saved_identity(saved, kind, name, str(path))
+        try:
+            check_kwargs(saved["kwargs"], arguments, config_class)
+        except CheckpointFormatError as err:
+            raise CheckpointFormatError(f"{path}: {err}") from err
+    return saved

@@ -20,7 +20,7 @@ import inspect
 import json
 import logging
 import os
-from collections.abc import Callable, Collection, Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -30,13 +30,21 @@ from torch import nn
 
 from ..config_files import dataclass_hint
 from ..constants import CONFIG_NAME, WEIGHTS_NAME
-from .config_check import check_fields, check_kwargs, read_config
+from .config_check import (
+    CheckpointConfigError,
+    check_fields,
+    check_saved_identity,
+    read_config,
+    saved_config,
+)
 from .construction import _capturing, construction, to_jsonable
 from .download import (
     HUB_PREFIX,
+    WeightSource,
     hub_download,
     hub_repo_id,
     missing_path_message,
+    resolve_weight_source,
 )
 from .state_dict import (
     CheckpointFormatError,
@@ -53,11 +61,6 @@ logger = logging.getLogger(__name__)
 FORMAT_VERSION = 1
 
 ModuleT = TypeVar("ModuleT", bound="PretrainedMixin")
-
-
-class CheckpointConfigError(ValueError):
-    """A saved folder's ``config.json`` describes another component (``clip_t`` loaded as
-    ``clip_r``), or another configuration of it, than the module its weights are loaded into."""
 
 
 #: Builds the (unloaded) module a ``config.json`` mapping describes.
@@ -120,73 +123,6 @@ def resolve_pretrained(
                 f"{WEIGHTS_NAME} (written by save_pretrained)"
             )
     return config, weights
-
-
-def saved_config(path: str | Path) -> dict[str, Any] | None:
-    """The ``config.json`` of a folder written by ``save_pretrained`` (or of the
-    ``model.safetensors`` file in one), or ``None`` for anything else (upstream checkpoints).
-
-    Raises:
-        CheckpointFormatError: a folder holds both files but its ``config.json`` is not ours.
-    """
-    path = Path(path)
-    if path.is_dir():
-        if (path / CONFIG_NAME).is_file() and (path / WEIGHTS_NAME).is_file():
-            return read_config(path / CONFIG_NAME)
-        return None
-    if path.name != WEIGHTS_NAME or not (path.parent / CONFIG_NAME).is_file():
-        return None
-    # A hub snapshot of upstream weights may hold the upstream library's own config.json.
-    try:
-        return read_config(path.parent / CONFIG_NAME)
-    except (CheckpointFormatError, UnicodeDecodeError):
-        return None
-
-
-def check_saved_identity(saved: Mapping[str, Any], kind: str, name: str, source: str) -> None:
-    """Refuse loading the folder ``source`` (its config ``saved``) as ``kind`` ``name``.
-
-    Raises:
-        CheckpointConfigError: the folder holds another kind or name of component.
-    """
-    if (saved["kind"], saved["name"]) == (kind, name):
-        return
-    how = (
-        f"create_{saved['kind']}({saved['name']!r}, checkpoint=...)"
-        if saved["kind"] in ("encoder", "fusion")
-        else "tactile_zoo.from_pretrained"
-    )
-    raise CheckpointConfigError(
-        f"{source} holds the {saved['kind']} {saved['name']!r}, not the {kind} {name!r}: its "
-        f"weights were trained as {saved['name']!r}; load the folder with {how}"
-    )
-
-
-def saved_component_config(
-    path: str | Path,
-    kind: str,
-    name: str,
-    *,
-    arguments: Collection[str] | None = None,
-    config_class: type | None = None,
-) -> dict[str, Any] | None:
-    """:func:`saved_config` of ``path``, which is to be loaded as ``kind`` ``name`` by a
-    builder taking ``arguments`` into ``config_class`` (:func:`.config_check.check_kwargs`):
-    ``None`` for anything but a saved folder (upstream checkpoints).
-
-    Raises:
-        CheckpointConfigError: the folder holds another kind or name of component.
-        CheckpointFormatError: as :func:`saved_config`; or a saved argument the builder does
-            not take, or of the wrong type (naming the folder and the field).
-    """
-    saved = saved_config(path)
-    if saved is not None:
-        check_saved_identity(saved, kind, name, str(path))
-        try:
-            check_kwargs(saved["kwargs"], arguments, config_class)
-        except CheckpointFormatError as err:
-            raise CheckpointFormatError(f"{path}: {err}") from err
-    return saved
 
 
 def config_differences(module: nn.Module, saved: Mapping[str, Any]) -> list[tuple[str, Any, Any]]:
@@ -520,3 +456,20 @@ class PretrainedMixin:
             if isinstance(part, PretrainedMixin):
                 part.weights_source = str(path)
         logger.info("loaded checkpoint %s into %s", path, type(self).__name__)
+
+    def load_released(
+        self, source: WeightSource, *, strict: bool = True, cache_dir: str | Path | None = None
+    ) -> Path:
+        """Fetch (or find in the cache) released weights and :meth:`load_checkpoint` them:
+        the one path of a registered component's ``pretrained=True`` and of the camera CNN's
+        ImageNet weights. Returns the local file or folder loaded.
+
+        Raises:
+            FileNotFoundError: a file is neither cached nor reachable (naming the repository,
+                file and revision and how to place it in the cache).
+            CheckpointMismatchError, CheckpointFormatError: as :meth:`load_checkpoint`.
+        """
+        path = resolve_weight_source(source, cache_dir=cache_dir)
+        logger.info("resolved %s -> %s", source.describe(), path)
+        self.load_checkpoint(path, strict=strict)
+        return path
