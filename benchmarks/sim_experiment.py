@@ -73,6 +73,10 @@ def record_demos(args: argparse.Namespace, out: Path) -> dict[str, Any]:
 
     station = SimStation(build_task(args), seed=args.demo_seed, camera_hw=tuple(args.camera_hw))
     expert = make_expert(station)
+    if args.demo_bursts:  # DART-style: execute squeeze bursts, record the expert's correction
+        from tactile_zoo.sim.perturb import SqueezeBursts
+
+        expert = SqueezeBursts(expert, rate=args.demo_bursts, seed=args.demo_seed)
     recorder = Recorder(station, out, task=args.task)
     start, wins = time.perf_counter(), 0
     for _ in range(args.demos):
@@ -243,6 +247,13 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--background", type=int, default=10, help="blank tactile frames")
     parser.add_argument("--seed", type=int, default=0, help="training seed")
     parser.add_argument("--demo-seed", type=int, default=0)
+    parser.add_argument(
+        "--demo-bursts",
+        type=float,
+        default=0.0,
+        help="TouchSqueeze: per-step probability of a squeeze burst in the demos "
+        "(tactile_zoo.sim.perturb.SqueezeBursts; 0 = none, 0.02 = its default)",
+    )
     parser.add_argument("--eval-seed", type=int, default=10_000)
     parser.add_argument("--work", type=Path, default=Path("/tmp/tactile_zoo_sim_experiment"))
     parser.add_argument(

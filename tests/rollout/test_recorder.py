@@ -178,3 +178,32 @@ def test_bad_settings_are_refused(spec: StationSpec, clock: FakeClock, tmp_path:
         Recorder(object(), tmp_path)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="num_steps must be a positive int"):
         Recorder(station, tmp_path).record_episode(Scripted(spec), 0)
+
+
+def test_a_labelling_source_executes_one_action_and_records_another(
+    spec: StationSpec, clock: FakeClock, tmp_path: Path
+) -> None:
+    # DART-style demonstrations: the station runs the perturbed command, the file keeps the
+    # source's label, clamped like a command; a label() of None stores what was executed.
+    class Labelled(Scripted):
+        def __call__(self, obs: object) -> np.ndarray:
+            self.label_now = super().__call__(obs)
+            return self.label_now + 0.002 * (self.steps % 2)
+
+        def label(self) -> np.ndarray | None:
+            return None if self.steps == 3 else self.label_now
+
+    station = FakeStation(spec, clock=clock)
+    source = Labelled(spec)
+    rec = Recorder(station, tmp_path).record_episode(source, 6)
+    ep = read_episode(rec.path)  # type: ignore[arg-type]
+    applied, labels = np.stack(station.applied), np.stack(source.actions)
+    expected = labels.copy()
+    expected[2] = applied[2]  # step 3's label() was None
+    np.testing.assert_allclose(ep.action, expected, rtol=0, atol=1e-6)
+    assert np.abs(applied[0::2] - labels[0::2]).max() > 1e-3  # steps 0, 2, 4 ran perturbed
+    # A label that is no action interrupts the episode, as a bad command does.
+    source = Labelled(spec)
+    source.label = lambda: np.zeros(2)  # type: ignore[method-assign]
+    bad = Recorder(FakeStation(spec, clock=clock), tmp_path / "bad").record_episode(source, 6)
+    assert not bad.complete and "source.label()" in str(bad.interrupted_by)

@@ -63,6 +63,12 @@ class ActionSource(Protocol):
     returns the absolute ``(action_dim,)`` target for this step, in
     :attr:`StationSpec.action_names` order. A source may end an episode early through a
     ``done`` attribute: a bool, or a method returning one, read after every step.
+
+    A source may also record another action than it executes: a ``label()`` method, called
+    after each ``source(obs)``, returning the action to store for that step, or ``None`` to
+    store the executed one. That is how noise is injected into demonstrations DART-style (the
+    station executes a perturbed command, the file keeps the expert's correction): the label
+    is checked and clamped by the same guard as the command, against the same state.
     """
 
     def reset(self, obs: Observation) -> None: ...
@@ -122,6 +128,11 @@ def _device(where: str, fn: Any, *args: Any) -> Any:
         return fn(*args)
     except Exception as err:  # a device error, whatever the adapter raises
         raise _DeviceFailure(where, err) from err
+
+
+def _label(source: object) -> Any:
+    label = getattr(source, "label", None)
+    return label() if callable(label) else None
 
 
 def _is_done(source: object) -> bool:
@@ -466,6 +477,15 @@ class _Take:
         _device("station.apply()", rec.station.apply, action)
         if not np.array_equal(action, wanted):
             record.clamped_steps.append(step)
+        stored = action
+        label = _device("source.label()", _label, source)
+        if label is not None:
+            try:
+                stored = rec.guard.command(
+                    rec.guard.action(label, "source.label()"), state, previous
+                )
+            except InvalidActionError as err:
+                raise _DeviceFailure("source.label()", err) from err
         record.num_steps += 1
         for s, age in step_ages.items():
             self.ages[s].append(age)
@@ -476,7 +496,7 @@ class _Take:
             record.dropped_steps.append(step)
         else:
             rec._check_space(self.partial, self.step_bytes)
-            _write("appending a step", rec._append, self.partial, self.writer, obs, action)
+            _write("appending a step", rec._append, self.partial, self.writer, obs, stored)
         return action
 
     def finish(self, reason: str | None) -> EpisodeRecord:
