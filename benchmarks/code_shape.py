@@ -202,6 +202,10 @@ def short(module: str) -> str:
     return module.removeprefix("tactile_zoo.")
 
 
+def _entered(module: str, leaves: set[str]) -> str:
+    return short(module) + (" (leaf)" if module in leaves else "")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("revs", nargs="+", help="git revisions (commits, branches, HEAD)")
@@ -214,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
             f"({s.largest_function[1]})\n"
             f"  build walk: {' -> '.join(short(m) for m in s.walk)}\n"
             f"  modules entered more than once: "
-            f"{ {short(m) + (' (leaf)' if m in s.leaves else ''): n for m, n in s.revisits.items()} or 'none' }\n"
+            f"{ {_entered(m, s.leaves): n for m, n in s.revisits.items()} or 'none' }\n"
             f"  modules entered from more than one module: "
             f"{ {short(m): c for m, c in s.shared.items()} or 'none' }\n"
             f"  back-and-forths (a module entered again from below itself): "

@@ -1,7 +1,7 @@
 """How predicted chunks become actions, shared by the PyTorch and the exported policy: the
-execution rule (:class:`ChunkExecution`, its :meth:`~ChunkExecution.change`) and temporal ensembling in
-numpy (:class:`tactile_zoo.act.TemporalEnsembler`'s online rule and operation order, float32),
-so exported and PyTorch policies execute the same chunks alike."""
+execution rule (:class:`ChunkExecution`, its :meth:`~ChunkExecution.change`) and temporal
+ensembling in numpy (:class:`tactile_zoo.act.TemporalEnsembler`'s online rule and operation
+order, float32), so exported and PyTorch policies execute the same chunks alike."""
 
 from __future__ import annotations
 
@@ -64,14 +64,13 @@ class ChunkExecution:
         *,
         n_action_steps: int | None = None,
         ensemble: bool | float | None = None,
-        default_coeff: float = DEFAULT_ENSEMBLE_COEFF,
     ) -> tuple[float | None, int]:
         """``set_execution``'s rule, of the PyTorch and the exported policy alike; returns the
         new ``(coeff, n_action_steps)`` and starts a new episode. ``None`` keeps a setting.
         ``n_action_steps`` other than 1 turns ensembling off unless ``ensemble`` is given;
-        ``ensemble=True`` keeps the current coefficient (``default_coeff`` when there is none)
-        and, without ``n_action_steps``, one action per forward; a number turns it on with that
-        coefficient (the paper's 0.1 for insertion, 0.01 elsewhere).
+        ``ensemble=True`` keeps the current coefficient (:data:`DEFAULT_ENSEMBLE_COEFF` when
+        there is none) and, without ``n_action_steps``, one action per forward; a number turns
+        it on with that coefficient (the paper's 0.1 for insertion, 0.01 elsewhere).
 
         A negative coefficient weighs the newest predictions most (``w_i = exp(-coeff * i)``,
         ``i = 0`` the oldest), for a policy that must react within a chunk.
@@ -92,7 +91,7 @@ class ChunkExecution:
             if ensemble is False or (ensemble is None and n_action_steps not in (None, 1)):
                 coeff = None
             elif ensemble is True and coeff is None:
-                coeff = default_coeff
+                coeff = DEFAULT_ENSEMBLE_COEFF
             steps = steps if n_action_steps is None else int(n_action_steps)
             if ensemble is True and n_action_steps is None:
                 steps = 1

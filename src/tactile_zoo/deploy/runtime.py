@@ -251,7 +251,8 @@ class ExportedPolicy:
         :meth:`.ensemble.ChunkExecution.change`, the PyTorch policy's.
 
         Raises:
-            ValueError: ``K`` outside ``[1, chunk_size]``, or ensembling with ``K > 1``.
+            ValueError: ``K`` outside ``[1, chunk_size]``, ensembling with ``K > 1``, or a
+                coefficient that is not finite or gives weights beyond float32.
         """
         self.execution.change(n_action_steps=n_action_steps, ensemble=ensemble)
 

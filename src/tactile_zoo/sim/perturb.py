@@ -71,14 +71,14 @@ class SqueezeBursts:
         label = self.expert(obs)
         self._label = label
         expert = self.expert
-        touching = min(t.normal for t in expert.station.touch().values()) >= self.contact
         idle = self._left == 0 and self._extra == 0.0 and expert._phase == "close"
-        if idle and touching and self._rng.random() < self.rate:
+        if idle and self._touching() and self._rng.random() < self.rate:
             self._goal = float(self._rng.uniform(*self.depth))
             self._left = int(self._rng.integers(self.length[0], self.length[1] + 1))
         if self._left > 0 and expert._phase == "close":
             self._extra = min(self._goal, self._extra + self.ramp)
-            self._left -= self._extra >= self._goal
+            if self._extra >= self._goal:  # at depth: count down the hold
+                self._left -= 1
         else:  # released (or the expert moved on): the executed command is the expert's
             self._extra, self._left = 0.0, 0
         self._t += 1
@@ -88,6 +88,11 @@ class SqueezeBursts:
         action = label.copy()
         action[7] = max(0.0, action[7] - self._extra)
         return action
+
+    def _touching(self) -> bool:
+        # Read only when a burst could start: the contact forces cost a solver query.
+        touch = self.expert.station.touch()
+        return min(t.normal for t in touch.values()) >= self.contact
 
     def label(self) -> np.ndarray | None:
         """The expert's own command for the step just returned (the recorder stores it)."""
