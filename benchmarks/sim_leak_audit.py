@@ -56,11 +56,19 @@ def main(argv: list[str] | None = None) -> int:
         "depend on touch, so whatever the state and cameras carry comes from the simulator)",
     )
     parser.add_argument("--out", type=Path, default=None)
+    from tactile_zoo.sim.options import add_task_option_argument, parse_task_options
+
+    add_task_option_argument(parser)
     args = parser.parse_args(argv)
+    options = parse_task_options(args.task_option)
     from tactile_zoo.sim.audit import FEATURE_SETS, leak_audit
     from tactile_zoo.sim.experts import make_expert
 
-    report: dict[str, object] = {"command": " ".join(sys.argv), "policy": args.policy}
+    report: dict[str, object] = {
+        "command": " ".join(sys.argv),
+        "policy": args.policy,
+        "task_options": options,
+    }
     sys.stdout.write(
         f"{'task':14s}{'target':>8s}{'window':>9s}"
         + "".join(f"{k:>14s}" for k in FEATURE_SETS)
@@ -79,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
             onset_steps=args.onset_steps,
             camera_factor=args.camera_factor,
             expert=partial(make_expert, touch=args.policy == "touch"),
+            task_options=options,
         )
         audit["seconds"] = round(time.perf_counter() - start, 1)
         report[task] = audit

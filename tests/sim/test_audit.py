@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tactile_zoo.sim import audit as audit_module
 from tactile_zoo.sim.audit import FEATURE_SETS, NON_TACTILE, leak_audit, ridge_probe
 from tactile_zoo.sim.baselines import make_clever_blind
 from tactile_zoo.sim.env import SimStation
+from tactile_zoo.sim.tasks import Wipe
 
 
 def _episodes(n: int, steps: int, features: int, seed: int) -> tuple[np.ndarray, ...]:
@@ -85,6 +87,26 @@ def test_leak_audit_probes_the_wipe_board_height() -> None:
     )
     assert result["target"] == "board_height"
     assert all(n > 0 for n in result["decision_steps_per_episode"])
+
+
+def test_record_builds_the_task_with_its_options(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The audit of a variant (`--task-option jitter=0`) must probe that variant's episodes.
+    built: list[object] = []
+
+    class Built(Exception):
+        pass
+
+    def spy(task: object, **kwargs: object) -> SimStation:
+        built.append(task)
+        raise Built
+
+    monkeypatch.setattr(audit_module, "SimStation", spy)
+    with pytest.raises(Built):
+        audit_module.record("Wipe", 1, 7, task_options={"jitter": 0.0})
+    assert isinstance(built[0], Wipe) and built[0].jitter == 0.0
+    with pytest.raises(Built):
+        audit_module.record("Wipe", 1, 7)
+    assert isinstance(built[1], Wipe) and built[1].jitter == Wipe().jitter > 0
 
 
 @pytest.mark.parametrize("task", ["TouchSqueeze", "PressHold", "Wipe", "Insertion"])

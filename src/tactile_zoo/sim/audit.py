@@ -27,7 +27,7 @@ non-tactile probes (:data:`NON_TACTILE`) against 0.3.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -250,6 +250,7 @@ def record(
     onset_steps: int = 12,
     expert: Callable[[SimStation], Any] | None = None,
     max_steps: int | None = None,
+    task_options: Mapping[str, float | tuple[float, ...]] | None = None,
 ) -> Recording:
     """Run ``episodes`` touch-expert episodes of ``task`` (episode ``i`` from seed
     ``seed + i``) and collect the feature sets at up to ``steps_per_episode`` evenly
@@ -260,8 +261,11 @@ def record(
     (default: the task's touch expert). Each row has both targets (:data:`TARGETS`): the
     episode's hidden parameter (:func:`hidden_target`) and the force the task's window is on
     at that step (``task.contact_force``). ``max_steps`` ends each episode after that many
-    control steps (a shorter recording where the decision steps all come before)."""
-    station = SimStation(task, seed=seed, camera_hw=camera_hw, tactile=True)
+    control steps (a shorter recording where the decision steps all come before).
+    ``task_options`` are settings of the task other than its defaults (``--task-option``:
+    ``{"jitter": 0.0}`` fixes where the stain or the port lies)."""
+    built = make_task(task, **(task_options or {}))
+    station = SimStation(built, seed=seed, camera_hw=camera_hw, tactile=True)
     if not station.task.hidden:
         station.close()
         raise KeyError(f"leak audit: task {task!r} hides nothing to probe")
