@@ -73,10 +73,10 @@ def record_demos(args: argparse.Namespace, out: Path) -> dict[str, Any]:
 
     station = SimStation(build_task(args), seed=args.demo_seed, camera_hw=tuple(args.camera_hw))
     expert = make_expert(station)
-    if args.demo_bursts:  # DART-style: execute squeeze bursts, record the expert's correction
-        from tactile_zoo.sim.perturb import SqueezeBursts
+    if args.demo_bursts:  # DART-style: execute bursts past the window, record the correction
+        from tactile_zoo.sim.perturb import make_bursts
 
-        expert = SqueezeBursts(expert, rate=args.demo_bursts, seed=args.demo_seed)
+        expert = make_bursts(expert, rate=args.demo_bursts, seed=args.demo_seed)
     recorder = Recorder(station, out, task=args.task)
     start, wins = time.perf_counter(), 0
     for _ in range(args.demos):
@@ -251,8 +251,9 @@ def make_parser() -> argparse.ArgumentParser:
         "--demo-bursts",
         type=float,
         default=0.0,
-        help="TouchSqueeze: per-step probability of a squeeze burst in the demos "
-        "(tactile_zoo.sim.perturb.SqueezeBursts; 0 = none, 0.02 = its default)",
+        help="TouchSqueeze, Wipe, VaseWipe: per-step probability of a DART-style burst in the "
+        "demos, a squeeze or a press past the force window (tactile_zoo.sim.perturb."
+        "make_bursts; 0 = none, 0.02 = the bursts' default)",
     )
     parser.add_argument("--eval-seed", type=int, default=10_000)
     parser.add_argument("--work", type=Path, default=Path("/tmp/tactile_zoo_sim_experiment"))

@@ -1,5 +1,5 @@
-"""DART-style squeeze bursts: demonstrations that go past the force window, labelled with the
-expert's way back."""
+"""DART-style bursts (a squeeze, a press): demonstrations that go past the force window,
+labelled with the expert's way back."""
 
 from __future__ import annotations
 
@@ -12,13 +12,13 @@ from tactile_zoo.data import read_episode
 from tactile_zoo.rollout import Recorder
 from tactile_zoo.sim.env import SimStation
 from tactile_zoo.sim.experts import make_expert
-from tactile_zoo.sim.perturb import SqueezeBursts
+from tactile_zoo.sim.perturb import PressBursts, SqueezeBursts, make_bursts
 
 
 class _Executed:
     """Records what the wrapped source returned (the command the station executed)."""
 
-    def __init__(self, source: SqueezeBursts) -> None:
+    def __init__(self, source: SqueezeBursts | PressBursts) -> None:
         self.source, self.commands, self.label = source, [], source.label
 
     def reset(self, obs: object) -> None:
@@ -31,19 +31,26 @@ class _Executed:
         return command
 
 
-def _record(
-    tmp_path: Path, seed: int
+def _run(
+    tmp_path: Path, task: str, bursts: type[SqueezeBursts | PressBursts], seed: int
 ) -> tuple[np.ndarray, np.ndarray, list[int], float, list[int]]:
-    station = SimStation("TouchSqueeze", seed=3, cameras=(), camera_hw=(48, 64))
-    bursts = SqueezeBursts(make_expert(station), rate=0.2, seed=seed)
-    source = _Executed(bursts)
-    rec = Recorder(station, tmp_path / str(seed), task="TouchSqueeze").record_episode(
+    """One recorded episode of ``task``'s expert under ``bursts`` at rate 0.2: the stored and
+    the executed actions, the burst steps, the peak force and the steps the guard clamped."""
+    station = SimStation(task, seed=3, cameras=(), camera_hw=(48, 64))
+    source = _Executed(bursts(make_expert(station), rate=0.2, seed=seed))
+    rec = Recorder(station, tmp_path / str(seed), task=task).record_episode(
         source, station.task.horizon
     )
     peak = float(station.task.info["max_force"])
     station.close()
     stored, executed = read_episode(rec.path).action, np.stack(source.commands)
-    return stored, executed, bursts.burst_steps, peak, rec.clamped_steps
+    return stored, executed, source.source.burst_steps, peak, rec.clamped_steps
+
+
+def _record(
+    tmp_path: Path, seed: int
+) -> tuple[np.ndarray, np.ndarray, list[int], float, list[int]]:
+    return _run(tmp_path, "TouchSqueeze", SqueezeBursts, seed)
 
 
 def test_bursts_squeeze_past_the_window_and_the_file_keeps_the_experts_correction(
@@ -76,3 +83,39 @@ def test_bad_settings_are_refused() -> None:
     with pytest.raises(TypeError, match="SqueezeExpert"):
         SqueezeBursts(make_expert(other))  # type: ignore[arg-type]
     other.close()
+
+
+def test_press_bursts_press_past_the_window_and_the_file_keeps_the_experts_lift(
+    tmp_path: Path,
+) -> None:
+    stored, executed, steps, peak, clamped = _run(tmp_path, "Wipe", PressBursts, seed=0)
+    assert steps and peak > 9.0, "a burst pressed the sponge past the window's 9 N"
+    free = np.setdiff1d(np.arange(len(stored)), clamped)
+    bursts, rest = np.intersect1d(steps, free), np.setdiff1d(free, steps)
+    # During a burst the executed joints differ from the expert's own (its TCP lower) and the
+    # grip is the expert's; elsewhere the file holds what ran (float32; unclamped steps).
+    moved = np.abs(stored[bursts, :7] - executed[bursts, :7]).max(axis=1)
+    assert len(bursts) and (moved > 1e-4).all()
+    np.testing.assert_allclose(stored[free, 7], executed[free, 7], atol=1e-6)
+    np.testing.assert_allclose(stored[rest], executed[rest], atol=1e-6)
+    assert _run(tmp_path / "again", "Wipe", PressBursts, seed=0)[2] == steps
+
+
+def test_make_bursts_picks_the_burst_for_the_expert() -> None:
+    for task, kind in (("TouchSqueeze", SqueezeBursts), ("Wipe", PressBursts)):
+        station = SimStation(task, seed=0, cameras=(), camera_hw=(48, 64))
+        assert type(make_bursts(make_expert(station), rate=0.1)) is kind
+        station.close()
+    station = SimStation("PressHold", seed=0, cameras=(), camera_hw=(48, 64))
+    with pytest.raises(TypeError, match="PressExpert"):
+        make_bursts(make_expert(station), rate=0.1)
+    station.close()
+
+
+def test_press_bursts_need_the_touch_expert() -> None:
+    station = SimStation("Wipe", seed=0, cameras=(), camera_hw=(48, 64))
+    with pytest.raises(ValueError, match="touch=True"):
+        PressBursts(make_expert(station, touch=False))
+    with pytest.raises(TypeError, match="WipeExpert"):
+        PressBursts(object())  # type: ignore[arg-type]
+    station.close()
