@@ -21,9 +21,9 @@ analysis commands use; ``--background-frames`` should be the policy's.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import sys
+import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -49,15 +49,17 @@ def _per_frame(emb: FrameEmbeddings, force: dict[tuple[str, int], float]) -> tup
     return x, y, groups
 
 
-def _randomised(encoder: torch.nn.Module, seed: int) -> torch.nn.Module:
-    """The same architecture with every parameterised layer re-initialised."""
-    torch.manual_seed(seed)
-    fresh = copy.deepcopy(encoder)
-    for module in fresh.modules():
-        reset = getattr(module, "reset_parameters", None)
-        if callable(reset):
-            reset()
-    return fresh
+def _random_like(encoder: torch.nn.Module, seed: int) -> torch.nn.Module:
+    """The same architecture (its saved config) at fresh random weights, seeded: the baseline
+    the analysis commands use (:func:`load_encoder` with ``seed``)."""
+    from tactile_zoo.analysis.embeddings import load_encoder
+    from tactile_zoo.hub import PretrainedMixin
+
+    if not isinstance(encoder, PretrainedMixin):
+        raise TypeError(f"{type(encoder).__name__}: not a saved component, no config to rebuild")
+    with tempfile.TemporaryDirectory() as tmp:
+        encoder.save_pretrained(tmp)
+        return load_encoder(tmp, seed=seed)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.label not in labels:
         raise SystemExit(f"{args.labels}: no column {args.label!r}; it has {sorted(labels)}")
     report: dict[str, object] = {"command": " ".join(sys.argv), "label": args.label}
-    for name, encoder in (("trained", trained), ("random", _randomised(trained, 0))):
+    for name, encoder in (("trained", trained), ("random", _random_like(trained, 0))):
         emb = embed_episodes(encoder, args.episodes, num_background_frames=args.background_frames)
         x, y, groups = _per_frame(emb, labels[args.label])
         keep = y > args.min_force

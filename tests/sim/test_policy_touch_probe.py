@@ -3,11 +3,15 @@ and its random-weights baseline (issue 22's measured limit of the learned Wipe p
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+import pytest
 import torch
 from benchmarks import sim_policy_touch_probe as probe
 
-from tactile_zoo.analysis.embeddings import FrameEmbeddings
+import tactile_zoo as tz
+from tactile_zoo.analysis.embeddings import FrameEmbeddings, load_encoder
 
 
 def _embeddings() -> FrameEmbeddings:
@@ -36,15 +40,25 @@ def test_frames_join_both_sensors_and_their_label() -> None:
     assert x[1].tolist() == [ord("a"), 1, 0.0, ord("a"), 1, 1.0]
 
 
-def test_random_baseline_keeps_the_architecture_not_the_weights() -> None:
-    trained = torch.nn.Sequential(torch.nn.Conv2d(3, 4, 3), torch.nn.BatchNorm2d(4))
-    with torch.no_grad():
-        trained[0].weight.fill_(0.5)
-        trained[1].weight.fill_(2.0)
-    fresh = probe._randomised(trained, 0)
-    assert [type(m) for m in fresh.modules()] == [type(m) for m in trained.modules()]
-    assert not torch.equal(fresh[0].weight, trained[0].weight)
-    assert torch.equal(fresh[1].weight, torch.ones(4))
-    assert torch.equal(trained[0].weight, torch.full_like(trained[0].weight, 0.5))
-    again = probe._randomised(trained, 0)
-    assert torch.equal(again[0].weight, fresh[0].weight)
+def test_random_baseline_keeps_the_architecture_not_the_weights(tmp_path: Path) -> None:
+    torch.manual_seed(123)
+    trained = tz.create_encoder("resnet18", img_size=(16, 16))
+    before = {k: v.clone() for k, v in trained.state_dict().items()}
+    fresh = probe._random_like(trained, 0)
+    assert fresh.pretrained_config() == trained.pretrained_config()
+    assert fresh.state_dict().keys() == trained.state_dict().keys()
+    conv = next(k for k, v in before.items() if v.ndim == 4)
+    assert not torch.equal(fresh.state_dict()[conv], before[conv])
+    # The trained encoder is left as it was, and the baseline is reproducible.
+    assert all(torch.equal(trained.state_dict()[k], v) for k, v in before.items())
+    again = probe._random_like(trained, 0)
+    assert torch.equal(again.state_dict()[conv], fresh.state_dict()[conv])
+    # The analysis commands' baseline of the same encoder saved to a folder.
+    trained.save_pretrained(tmp_path / "enc")
+    theirs = load_encoder(tmp_path / "enc", seed=0)
+    assert torch.equal(fresh.state_dict()[conv], theirs.state_dict()[conv])
+
+
+def test_random_baseline_needs_a_saved_component() -> None:
+    with pytest.raises(TypeError, match="no config to rebuild"):
+        probe._random_like(torch.nn.Conv2d(3, 4, 3), 0)

@@ -9,7 +9,7 @@ import pytest
 from tactile_zoo.constants import STATE_KEY
 from tactile_zoo.sim.catalog import SIM_TASKS
 from tactile_zoo.sim.env import SimStation
-from tactile_zoo.sim.experts import make_expert
+from tactile_zoo.sim.experts import WipeExpert, make_expert
 from tactile_zoo.sim.scene import WIDTH_RESOLUTION, set_arm_servo
 from tactile_zoo.sim.tasks import STAGES, TouchSqueeze, Wipe
 
@@ -63,6 +63,24 @@ def test_wipe_clears_the_stain_only_where_the_sponge_pressed() -> None:
     assert (station.model.geom_rgba[task._cells, 3] == 1.0).all()
     # A new episode puts the stain somewhere else.
     assert np.abs(task.stain_xy() - first).max() > 1e-3
+
+
+def test_wipe_tells_a_stroke_that_missed_from_a_wrong_force() -> None:
+    station = SimStation("Wipe", cameras=(), tactile=False)
+    _episode(station, make_expert(station), seed=3)
+    info = station.task.info
+    assert info["missed"] + info["off_window"] + info["wiped"] == pytest.approx(1.0)
+    assert info["missed"] == 0.0
+    assert max(abs(info["press_dx"]), abs(info["press_dy"])) < 0.004
+
+    class Shifted(WipeExpert):
+        ROWS = (0.003, 0.013)  # 8 mm off: the stain's lowest patch row is never under it
+
+    _episode(station, Shifted(station), seed=3)
+    info = station.task.info
+    assert info["missed"] == pytest.approx(0.2)  # one row of the 6 x 5 grid
+    assert info["press_dy"] == pytest.approx(0.008, abs=0.002)
+    assert info["missed"] + info["off_window"] + info["wiped"] == pytest.approx(1.0)
 
 
 def test_touch_squeeze_state_does_not_show_the_grip_force() -> None:

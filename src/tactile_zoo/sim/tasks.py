@@ -478,6 +478,10 @@ class Wipe(Task):
         """A new episode's stain, centred at ``xy``: every patch drawn and unwiped."""
         model.geom_rgba[self._cells] = self.STAIN_RGBA
         self._wiped = np.zeros(len(self._cells), dtype=bool)
+        # Patches the held sponge has been over (pressing or not) and its offset from the
+        # stain's centre while pressing: they tell a stroke that missed from a wrong force.
+        self._passed = np.zeros(len(self._cells), dtype=bool)
+        self._press_offsets: list[np.ndarray] = []
         self._stain_xy = xy
         self._max_force = 0.0
 
@@ -528,6 +532,9 @@ class Wipe(Task):
         under = self._under(sponge)
         stain_extent = np.asarray(self.STAIN) + np.asarray(self.SPONGE[:2])
         over = bool((np.abs(sponge[:2] - self._stain_xy) <= stain_extent).all())
+        if in_hand and over and force > 0.5:
+            self._passed |= under
+            self._press_offsets.append(sponge[:2] - self._stain_xy)
         if in_hand and self.window[0] <= force <= self.window[1]:
             newly = under & ~self._wiped
             if newly.any():
@@ -538,6 +545,16 @@ class Wipe(Task):
         self._mark("task_attempt", over and force > 0.5)
         self._mark("task_completion", self.wiped_fraction >= self.coverage)
         if self._step >= self.horizon:
-            self.info = {"wiped": self.wiped_fraction, "max_force": self._max_force}
+            offsets = np.array(self._press_offsets).reshape(-1, 2)
+            self.info = {
+                "wiped": self.wiped_fraction,
+                "max_force": self._max_force,
+                # Unwiped patches the pressing sponge never passed over, and those it pressed
+                # outside the window only.
+                "missed": float((~self._passed).mean()),
+                "off_window": float((self._passed & ~self._wiped).mean()),
+            }
+            if len(offsets):  # the sponge's mean offset from the stain's centre while pressing
+                self.info["press_dx"], self.info["press_dy"] = map(float, offsets.mean(axis=0))
             ok = in_hand and force < 0.1 and self._max_force <= self.crush
             self._mark("task_termination", ok)
