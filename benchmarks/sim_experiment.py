@@ -70,9 +70,10 @@ def record_demos(args: argparse.Namespace, out: Path) -> dict[str, Any]:
     from tactile_zoo.rollout import Recorder
     from tactile_zoo.sim.env import SimStation
     from tactile_zoo.sim.experts import make_expert
+    from tactile_zoo.sim.options import parse_task_options
 
     station = SimStation(build_task(args), seed=args.demo_seed, camera_hw=tuple(args.camera_hw))
-    expert = make_expert(station)
+    expert = make_expert(station, **parse_task_options(args.expert_option, flag="--expert-option"))
     if args.demo_bursts:  # DART-style: execute bursts past the window, record the correction
         from tactile_zoo.sim.perturb import make_bursts
 
@@ -254,6 +255,14 @@ def make_parser() -> argparse.ArgumentParser:
         help="TouchSqueeze, Wipe, VaseWipe: per-step probability of a DART-style burst in the "
         "demos, a squeeze or a press past the force window (tactile_zoo.sim.perturb."
         "make_bursts; 0 = none, 0.02 = the bursts' default)",
+    )
+    parser.add_argument(
+        "--expert-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a setting of the demos' scripted expert, repeatable: e.g. rows=-0.008,0,0.008 "
+        "(the Wipe expert's three strokes; tactile_zoo.sim.experts.make_expert)",
     )
     parser.add_argument("--eval-seed", type=int, default=10_000)
     parser.add_argument("--work", type=Path, default=Path("/tmp/tactile_zoo_sim_experiment"))

@@ -26,3 +26,21 @@ def test_the_experiment_completes_and_writes_its_stage_table(tmp_path: Path, one
         assert len(entry["eval"]["per_episode"]) == 1
         assert Path(entry["export"], "config.json").is_file()
     assert plot.read_text().startswith("<svg")
+
+
+def test_expert_options_reach_the_demos_expert(tmp_path: Path, monkeypatch) -> None:
+    from tactile_zoo.sim import experts
+
+    made = []
+
+    def spy(station, **options):
+        made.append(options)
+        return experts.WipeExpert(station, **options)
+
+    monkeypatch.setattr(experts, "make_expert", spy)
+    args = sim_experiment.make_parser().parse_args(
+        ["--task", "Wipe", "--demos", "1", "--camera-hw", "24", "32"]
+        + ["--expert-option", "rows=-0.008,0,0.008", "--work", str(tmp_path)]
+    )
+    assert sim_experiment.record_demos(args, tmp_path / "demos")["expert_successes"] == 1
+    assert made == [{"rows": (-0.008, 0.0, 0.008)}]

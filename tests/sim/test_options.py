@@ -49,6 +49,9 @@ def test_task_options_parse_numbers_and_tuples() -> None:
 def test_malformed_task_options_are_refused(pairs: list[str], message: str) -> None:
     with pytest.raises(ValueError, match=message):
         parse_task_options(pairs)
+    # The errors name the flag the pairs came from.
+    with pytest.raises(ValueError, match=f"^--expert-option .*{message}"):
+        parse_task_options(pairs, flag="--expert-option")
 
 
 def test_make_task_applies_options_and_keeps_the_other_defaults() -> None:

@@ -73,14 +73,39 @@ def test_wipe_tells_a_stroke_that_missed_from_a_wrong_force() -> None:
     assert info["missed"] == 0.0
     assert max(abs(info["press_dx"]), abs(info["press_dy"])) < 0.004
 
-    class Shifted(WipeExpert):
-        ROWS = (0.003, 0.013)  # 8 mm off: the stain's lowest patch row is never under it
-
-    _episode(station, Shifted(station), seed=3)
+    # Strokes 8 mm off: the stain's lowest patch row is never under the sponge.
+    _episode(station, make_expert(station, rows=(0.003, 0.013)), seed=3)
     info = station.task.info
     assert info["missed"] == pytest.approx(0.2)  # one row of the 6 x 5 grid
     assert info["press_dy"] == pytest.approx(0.008, abs=0.002)
     assert info["missed"] + info["off_window"] + info["wiped"] == pytest.approx(1.0)
+
+
+def test_wipe_expert_strokes_each_row_it_is_given() -> None:
+    station = SimStation("Wipe", cameras=(), tactile=False)
+    three = make_expert(station, rows=(-0.008, 0.0, 0.008))
+    assert isinstance(three, WipeExpert) and three.rows == (-0.008, 0.0, 0.008)
+    assert _episode(station, three, seed=3)["task_termination"]
+    lifts = []
+    for expert in (make_expert(station), three):
+        obs = station.reset(seed=3)
+        expert.reset(obs)
+        while expert._phase != "lift":
+            station.apply(expert(obs))
+            obs = station.observe()
+        lifts.append(expert._t)
+    # A third stroke and shift: 20 steps or more later, inside the horizon.
+    assert lifts[0] + 20 <= lifts[1] < station.task.horizon, lifts
+    assert make_expert(station, rows=0.0).rows == (0.0,)  # one row, as --expert-option rows=0
+
+
+def test_make_expert_refuses_an_option_its_expert_does_not_take() -> None:
+    with pytest.raises(
+        TypeError, match=r"SqueezeExpert \(TouchSqueeze\) takes no option \['rows'\]"
+    ):
+        make_expert(SimStation("TouchSqueeze", cameras=(), tactile=False), rows=(0.0,))
+    with pytest.raises(ValueError, match="at least one stroke"):
+        make_expert(SimStation("Wipe", cameras=(), tactile=False), rows=())
 
 
 def test_touch_squeeze_state_does_not_show_the_grip_force() -> None:

@@ -13,6 +13,7 @@ simulator (what a camera shows). What it may not see is the hidden stiffness:
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -222,11 +223,24 @@ class WipeExpert(_Expert):
     """
 
     blind_offset = -0.00136
-    #: Stroke speed (m per control step) and the strokes' rows relative to the stain (m).
+    #: Stroke speed (m per control step) and the strokes' default rows relative to the stain
+    #: (m): the sponge's 10 mm half-width covers the stain's outer patch centres with 3 mm to
+    #: spare.
     STROKE = 0.002
     ROWS = (-0.005, 0.005)
     #: How far a stroke runs past the stain's edge (m).
     OVERRUN = 0.003
+
+    def __init__(
+        self, station: SimStation, *, touch: bool = True, rows: Sequence[float] | None = None
+    ) -> None:
+        """``rows``: the strokes' offsets from the stain's centre across the strokes (m), one
+        stroke each, alternating direction (default :attr:`ROWS`). More rows, wider apart,
+        leave a policy that imitates them more room for error in where the stain is."""
+        super().__init__(station, touch=touch)
+        self.rows = tuple(float(r) for r in np.atleast_1d(self.ROWS if rows is None else rows))
+        if not self.rows:
+            raise ValueError(f"{type(self).__name__}: rows must name at least one stroke")
 
     @staticmethod
     def clearance(task: Wipe) -> float:
@@ -279,7 +293,7 @@ class WipeExpert(_Expert):
             self._start_z = float(self._tcp[2])
             self._set("approach")
         if self._phase == "approach":
-            target = [x0, stain[1] + self.ROWS[0], self._tcp[2] - gap + 0.02]
+            target = [x0, stain[1] + self.rows[0], self._tcp[2] - gap + 0.02]
             if self._goto(target, FAST):
                 self._set("descend")
         elif self._phase == "descend":
@@ -317,7 +331,7 @@ class WipeExpert(_Expert):
         shifts to the next row between them, then the lift."""
         row = (self._row + 1) // 2
         if self._phase == "shift":
-            end = [self._tcp[0], stain[1] + self.ROWS[row]]
+            end = [self._tcp[0], stain[1] + self.rows[row]]
         else:
             end = [x1 + self.OVERRUN if row % 2 == 0 else x0 - self.OVERRUN, self._tcp[1]]
         delta = np.asarray(end) - self._tcp[:2]
@@ -332,7 +346,7 @@ class WipeExpert(_Expert):
         self._goto([*xy, self._depth_step(target_f)], 1.0)
         if dist <= self.STROKE:
             self._row += 1
-            if self._row >= 2 * len(self.ROWS) - 1:
+            if self._row >= 2 * len(self.rows) - 1:
                 self._set("lift")
             else:
                 self._set("shift" if self._row % 2 else "stroke")
@@ -514,18 +528,31 @@ class InsertExpert(_Expert):
         return self._action()
 
 
-def make_expert(station: SimStation, *, touch: bool = True) -> Any:
-    """The scripted expert of ``station``'s task."""
-    if isinstance(station.task, TouchSqueeze):
-        return SqueezeExpert(station, touch=touch)
-    if isinstance(station.task, PressHold):
-        return PressExpert(station, touch=touch)
-    if isinstance(station.task, VaseWipe):
-        return VaseExpert(station, touch=touch)
-    if isinstance(station.task, Wipe):
-        return WipeExpert(station, touch=touch)
-    if isinstance(station.task, Insertion):
-        return InsertExpert(station, touch=touch)
+def make_expert(station: SimStation, *, touch: bool = True, **options: Any) -> Any:
+    """The scripted expert of ``station``'s task, with its ``options`` (keyword arguments of
+    its class: ``rows`` of :class:`WipeExpert`).
+
+    Raises:
+        KeyError: the task has no expert.
+        TypeError: an option the task's expert does not take.
+    """
+    experts: list[tuple[type, type]] = [
+        (TouchSqueeze, SqueezeExpert),
+        (PressHold, PressExpert),
+        (VaseWipe, VaseExpert),  # before Wipe, its base
+        (Wipe, WipeExpert),
+        (Insertion, InsertExpert),
+    ]
+    for task_type, expert in experts:
+        if isinstance(station.task, task_type):
+            taken = set(inspect.signature(expert).parameters) - {"station", "touch"}
+            unknown = sorted(set(options) - taken)
+            if unknown:
+                raise TypeError(
+                    f"{expert.__name__} ({station.task.name}) takes no option {unknown}; "
+                    f"it takes {sorted(taken) or 'none'}"
+                )
+            return expert(station, touch=touch, **options)
     raise KeyError(f"no scripted expert for task {station.task.name!r}")
 
 

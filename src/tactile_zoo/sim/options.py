@@ -43,8 +43,11 @@ def add_task_option_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def parse_task_options(pairs: list[str]) -> dict[str, float | tuple[float, ...]]:
-    """``["jitter=0", "window=5,7"]`` -> ``{"jitter": 0.0, "window": (5.0, 7.0)}``.
+def parse_task_options(
+    pairs: list[str], *, flag: str = "--task-option"
+) -> dict[str, float | tuple[float, ...]]:
+    """``["jitter=0", "window=5,7"]`` -> ``{"jitter": 0.0, "window": (5.0, 7.0)}``; ``flag``
+    names the option in the errors (the same syntax serves ``--expert-option``).
 
     Raises:
         ValueError: a pair without ``=``, a key given twice, or a value that is not a number
@@ -55,14 +58,14 @@ def parse_task_options(pairs: list[str]) -> dict[str, float | tuple[float, ...]]
         key, sep, text = pair.partition("=")
         key = key.strip()
         if not sep or not key:
-            raise ValueError(f"--task-option wants KEY=VALUE, got {pair!r}")
+            raise ValueError(f"{flag} wants KEY=VALUE, got {pair!r}")
         if key in options:
-            raise ValueError(f"--task-option {key} given twice")
+            raise ValueError(f"{flag} {key} given twice")
         try:
             values = tuple(float(v) for v in text.split(","))
         except ValueError:
             raise ValueError(
-                f"--task-option {key}: {text!r} is not a number or comma-separated numbers"
+                f"{flag} {key}: {text!r} is not a number or comma-separated numbers"
             ) from None
         options[key] = values[0] if len(values) == 1 else values
     return options
