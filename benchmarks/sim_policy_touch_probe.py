@@ -101,11 +101,13 @@ def main(argv: list[str] | None = None) -> int:
             "force_std": float(y[keep].std()),
             "r2": r2,
             "r2_mean": float(np.mean(r2)),
+            # One split whose held-out episodes the probe extrapolates to can sink the mean.
+            "r2_median": float(np.median(r2)),
             "r2_min": float(np.min(r2)),
         }
         sys.stdout.write(
             f"{name:8s} {int(keep.sum())} frames in contact: R^2 mean {np.mean(r2):.3f}, "
-            f"min {np.min(r2):.3f} over {args.split_seeds} splits\n"
+            f"median {np.median(r2):.3f}, min {np.min(r2):.3f} over {args.split_seeds} splits\n"
         )
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
