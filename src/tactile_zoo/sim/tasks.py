@@ -531,10 +531,12 @@ class Wipe(Task):
         bottom_z = sponge[2] - self.SPONGE[2]
         under = self._under(sponge)
         stain_extent = np.asarray(self.STAIN) + np.asarray(self.SPONGE[:2])
-        over = bool((np.abs(sponge[:2] - self._stain_xy) <= stain_extent).all())
-        if in_hand and over and force > 0.5:
+        offset = sponge[:2] - self._stain_xy
+        over = bool((np.abs(offset) <= stain_extent).all())
+        pressing = over and force > 0.5
+        if in_hand and pressing:
             self._passed |= under
-            self._press_offsets.append(sponge[:2] - self._stain_xy)
+            self._press_offsets.append(offset)
         if in_hand and self.window[0] <= force <= self.window[1]:
             newly = under & ~self._wiped
             if newly.any():
@@ -542,7 +544,7 @@ class Wipe(Task):
                 scene.model.geom_rgba[self._cells[newly], 3] = 0.0
         self._mark("initialisation", over and bottom_z > self.board_top)
         self._mark("grasp", in_hand)
-        self._mark("task_attempt", over and force > 0.5)
+        self._mark("task_attempt", pressing)
         self._mark("task_completion", self.wiped_fraction >= self.coverage)
         if self._step >= self.horizon:
             offsets = np.array(self._press_offsets).reshape(-1, 2)
